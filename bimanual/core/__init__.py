@@ -1,0 +1,1 @@
+"""Pure numpy/scipy/networkx core: no Drake Systems, unit-testable alone."""

@@ -1,0 +1,1 @@
+"""Planners (ours and the baselines) behind one interface."""

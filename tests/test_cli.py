@@ -1,0 +1,44 @@
+"""The command line: HTML replays name the workcell; bad input exits 2 and writes nothing."""
+
+import subprocess
+import sys
+
+from meshcat_html import meshcat_paths
+
+from bimanual.cli import main
+
+
+def _run(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "bimanual.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_view_html_names_the_workcell(tmp_path):
+    out = tmp_path / "view.html"
+    assert main(["view", "--html", str(out)]) == 0
+    paths = meshcat_paths(out)
+    for name in ("board", "table", "obstacle", "panda_left/panda_link7", "panda_right/panda_hand"):
+        assert any(f"/drake/visual/{name}" in p for p in paths), name
+    # Collision geometry is there too, hidden by default.
+    assert any(p.startswith("/drake/collision/panda_left") for p in paths)
+
+
+def test_demo_prints_measurements_and_writes_replay(tmp_path):
+    out = tmp_path / "replay.html"
+    proc = _run("demo", "--duration", "1.0", "--html", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "max board deviation [mm]" in proc.stdout
+    assert any("/drake/visual/board" in p for p in meshcat_paths(out))
+    assert out.stat().st_size > 100_000  # a recorded animation, not an empty page
+
+
+def test_unknown_scenario_exits_2(tmp_path):
+    out = tmp_path / "replay.html"
+    proc = _run("demo", "--scenario", "Nope", "--html", str(out))
+    assert proc.returncode == 2
+    assert "no scenario named 'Nope'" in proc.stderr
+    assert not out.exists()
