@@ -15,7 +15,7 @@ def main(duration_s: float = 5.0, repeats: int = 3) -> dict:
     rates = [SimulateHold(scenario, duration_s=duration_s).realtime_rate for _ in range(repeats)]
     best = max(rates)
     print(f"python {platform.python_version()}, {platform.machine()}")
-    print(f"two-arm hold, {duration_s:.0f} s simulated: real-time rate {best:.2f}x (best of {repeats})")
+    print(f"two-arm hold, {duration_s:.0f} s simulated: {best:.2f}x real time (best of {repeats})")
     return {"realtime_rate": best}
 
 

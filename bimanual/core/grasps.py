@@ -132,3 +132,72 @@ def edge_grasp_candidates(
             for flip in flips:
                 grasps.append(edge_grasp(size, edge, float(s), flip, depth))
     return grasps
+
+
+# ---------------------------------------------------------------------------------------
+# The gripper's resistible wrench box
+# ---------------------------------------------------------------------------------------
+
+WRENCH_COMPONENTS = ("m_x", "m_y", "m_z", "f_x", "f_y", "f_z")
+
+
+@dataclass(frozen=True)
+class GripperModel:
+    """Friction model of a parallel-jaw pinch on the board, and the wrench box it implies.
+
+    Two flat pads of ``pad_width`` (along the edge, x_G) by ``pad_length`` (along the
+    approach, z_G) squeeze the board's faces with ``grip_force`` N each, friction
+    coefficient ``mu``. The wrench w = [m; f] that the gripper can apply to the board,
+    in G about the TCP, is approximated by an axis-aligned box (the paper's resistible
+    wrench space), each component bounded independently:
+
+    - f_x, f_z (in the pad plane): friction of both pads, 2 mu N, reduced by 1/sqrt(2) so
+      the box lies inside the friction circle: ``|f| <= sqrt(2) mu N``;
+    - f_y (along the finger axis, normal to the faces): one pad pushes while the other
+      unloads, ``|f_y| <= N``;
+    - m_y (twist about the finger axis, in the board's plane): torsional friction of both
+      pads, ``|m_y| <= 2 mu N r_t``, r_t = ``torsion_radius`` (for a rectangle a x b,
+      about (a + b) / 5.2; 0.0077 m for 20 mm square pads);
+    - m_x (about the edge direction), m_z (about the approach axis): the pads' pressure
+      centres shift to the pad rims before a pad lifts, ``|m_x| <= N pad_length`` and
+      ``|m_z| <= N pad_width``.
+
+    With the defaults (Franka Hand: 70 N continuous grip, mu 0.5 wood on rubber pads,
+    20 mm pads) the pinch resists 1.4 N m about the edge, far less than the 4.7 N m a
+    2.4 kg board held level by one short edge needs: a one-arm level hold is unstable, a
+    tilted or hanging one may be stable.
+
+    Attributes:
+        grip_force: squeeze force of each pad, N [N].
+        mu: pad-board friction coefficient [-].
+        pad_width: pad extent along the edge (x_G) [m].
+        pad_length: pad extent along the approach (z_G) [m].
+        torsion_radius: effective radius of torsional friction of one pad [m].
+    """
+
+    grip_force: float = 70.0
+    mu: float = 0.5
+    pad_width: float = 0.02
+    pad_length: float = 0.02
+    torsion_radius: float = 0.0077
+
+    def __post_init__(self):
+        for name in ("grip_force", "mu", "pad_width", "pad_length", "torsion_radius"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"GripperModel.{name} must be positive, got {value}")
+
+    def wrench_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(w_min, w_max): bounds on [m_x, m_y, m_z, f_x, f_y, f_z] in G [N m, N]."""
+        N, mu = self.grip_force, self.mu
+        w_max = np.array(
+            [
+                N * self.pad_length,
+                2.0 * mu * N * self.torsion_radius,
+                N * self.pad_width,
+                np.sqrt(2.0) * mu * N,
+                N,
+                np.sqrt(2.0) * mu * N,
+            ]
+        )
+        return -w_max, w_max
