@@ -16,11 +16,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import importlib.util
-import os
-import platform
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +24,7 @@ import numpy as np
 if importlib.util.find_spec("bimanual") is None:  # run from a source checkout
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import best_time, machine_info  # noqa: E402
 from pydrake.multibody.parsing import Parser  # noqa: E402
 from pydrake.multibody.plant import MultibodyPlant  # noqa: E402
 from pydrake.multibody.tree import JacobianWrtVariable  # noqa: E402
@@ -35,29 +32,6 @@ from pydrake.multibody.tree import JacobianWrtVariable  # noqa: E402
 from bimanual.core import kinematics as K  # noqa: E402
 from bimanual.core.panda import JOINT_NAMES, Q_MAX, Q_MIN  # noqa: E402
 from bimanual.models import PANDA_URDF_URL, ConfigureParser  # noqa: E402
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls of fn [s]."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def machine_info() -> str:
-    def version(dist: str) -> str:
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return "n/a"
-
-    return (
-        f"python {platform.python_version()}, numpy {np.__version__}, drake {version('drake')}, "
-        f"frankik {version('frankik')}, {platform.machine()}, {os.cpu_count()} CPUs"
-    )
 
 
 def _drake_panda():
@@ -156,7 +130,7 @@ def main(
 ) -> dict:
     """Runs the benchmarks, prints a table and returns the figures."""
     rng = np.random.default_rng(seed)
-    info = machine_info()
+    info = machine_info("frankik")
     fk = bench_fk_jacobian(n_fk, n_drake, repeats, rng)
     ik = bench_ik(n_ik, n_q7, n_frankik, repeats, rng)
 

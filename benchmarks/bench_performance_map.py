@@ -24,7 +24,6 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import os
-import platform
 import resource
 import sys
 import threading
@@ -36,25 +35,14 @@ import numpy as np
 if importlib.util.find_spec("bimanual") is None:  # run from a source checkout
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import machine_info  # noqa: E402
+
 from bimanual.core import kinematics as K  # noqa: E402
 from bimanual.core import panda  # noqa: E402
 from bimanual.core import performance_map as PM  # noqa: E402
 
 TIME_TARGET_S = 60.0
 MEMORY_TARGET_BYTES = 2 * 1024**3
-
-
-def machine_info() -> str:
-    def version(dist: str) -> str:
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return "n/a"
-
-    return (
-        f"python {platform.python_version()}, numpy {np.__version__}, drake {version('drake')}, "
-        f"{platform.machine()}, {os.cpu_count()} CPUs"
-    )
 
 
 class PeakRss:

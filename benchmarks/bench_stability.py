@@ -21,17 +21,15 @@ from __future__ import annotations
 
 import importlib.metadata
 import importlib.util
-import os
-import platform
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 if importlib.util.find_spec("bimanual") is None:  # run from a source checkout
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _common import best_time, machine_info  # noqa: E402
 
 from bimanual.core import kinematics as K  # noqa: E402
 from bimanual.core import stability as S  # noqa: E402
@@ -40,29 +38,6 @@ from bimanual.core.grasps import edge_grasp_candidates  # noqa: E402
 SIZE = (0.60, 0.40, 0.02)
 MASS = 2.4
 TARGET_PER_S = 2_000  # two-arm checks per second the planner needs
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls of fn [s]."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def machine_info() -> str:
-    def version(dist: str) -> str:
-        try:
-            return importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            return "n/a"
-
-    return (
-        f"python {platform.python_version()}, numpy {np.__version__}, scipy {version('scipy')}, "
-        f"drake {version('drake')}, {platform.machine()}, {os.cpu_count()} CPUs"
-    )
 
 
 def _pose(p, yaw: float) -> np.ndarray:
@@ -164,7 +139,7 @@ def main(
                 }
             )
 
-    print(machine_info())
+    print(machine_info("scipy"))
     print(f"two-arm stability checks, best of {repeats}; target {TARGET_PER_S} checks/s")
     header = f"| {'route':<28} | {'N':>5} | {'time (s)':>9} | {'checks/s':>9} | {'stable':>6} |"
     header += f" {'IPM fallbacks':>13} | {'max rel. dev. from highs':>24} |"

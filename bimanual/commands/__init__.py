@@ -20,6 +20,26 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="Default", help="scenario name in the file")
 
 
+def publish_or_serve(meshcat, html: Path | None) -> int:
+    """Writes ``meshcat``'s static page to ``html`` (atomically) and returns, or, without
+    ``html``, prints its URL and serves until Ctrl-C. Returns the exit code."""
+    import time
+
+    from ..io import atomic_write_text
+
+    if html is not None:
+        atomic_write_text(html, meshcat.StaticHtml())
+        print(f"wrote {html}")
+        return 0
+    print(f"Meshcat is at {meshcat.web_url()} (Ctrl-C to stop)")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
 def load_scenario_from_args(args):
     from ..scenario import load_scenario
 

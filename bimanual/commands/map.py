@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import publish_or_serve
+
 HISTOGRAM_WIDTH = 40  # characters of the longest histogram bar
 
 
@@ -239,21 +241,9 @@ def AddPandaToMeshcat(meshcat, q=None):
 def run_show(args) -> int:
     from pydrake.geometry import StartMeshcat
 
-    from ..io import atomic_write_text
-
     path, pmap = _load(args)
     meshcat = StartMeshcat()
     AddPandaToMeshcat(meshcat)
     n = DrawPerformanceMap(meshcat, pmap)
     print(f"{path}: {n} positions drawn, coloured by their best score")
-    if args.html is not None:
-        atomic_write_text(args.html, meshcat.StaticHtml())
-        print(f"wrote {args.html}")
-        return 0
-    print(f"Meshcat is at {meshcat.web_url()} (Ctrl-C to stop)")
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    return 0
+    return publish_or_serve(meshcat, args.html)

@@ -1,9 +1,8 @@
 """``bimanual view``: the workcell in Meshcat, or as a static HTML page."""
 
-import time
 from pathlib import Path
 
-from . import add_scenario_args, load_scenario_from_args
+from . import add_scenario_args, load_scenario_from_args, publish_or_serve
 
 
 def add_parser(subparsers) -> None:
@@ -18,7 +17,6 @@ def run(args) -> int:
     from pydrake.systems.analysis import Simulator
 
     from ..hold import ArmConfigurationsForGrasps, DefaultHoldGrasps
-    from ..io import atomic_write_text
     from ..station import MakeBimanualStation
 
     scenario = load_scenario_from_args(args)
@@ -34,14 +32,4 @@ def run(args) -> int:
     simulator = Simulator(station, context)
     simulator.Initialize()
     station.ForcedPublish(context)
-    if args.html is not None:
-        atomic_write_text(args.html, meshcat.StaticHtml())
-        print(f"wrote {args.html}")
-        return 0
-    print(f"Meshcat is at {meshcat.web_url()} (Ctrl-C to stop)")
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    return 0
+    return publish_or_serve(meshcat, args.html)

@@ -1,0 +1,36 @@
+"""Shared by the benchmark scripts: timing and the machine line they print."""
+
+import importlib.metadata
+import os
+import platform
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+
+def best_time(fn: Callable[[], object], repeats: int) -> float:
+    """Smallest wall time of ``repeats`` calls of fn [s]."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def version(dist: str) -> str:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return "n/a"
+
+
+def machine_info(*dists: str) -> str:
+    """Python, numpy, drake and the given distributions' versions, the CPU."""
+    names = ("drake", *dists)
+    versions = ", ".join(f"{d} {version(d)}" for d in names)
+    return (
+        f"python {platform.python_version()}, numpy {np.__version__}, {versions}, "
+        f"{platform.machine()}, {os.cpu_count()} CPUs"
+    )
