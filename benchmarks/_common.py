@@ -9,13 +9,14 @@ from collections.abc import Callable
 import numpy as np
 
 
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls of fn [s]."""
+def best_time(fn: Callable[[], object], repeats: int, number: int = 1) -> float:
+    """Smallest wall time of one call of fn [s], over ``repeats`` runs of ``number`` calls."""
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / number)
     return best
 
 
