@@ -74,19 +74,13 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSyst
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from .core import panda
+from .core.collision import GRIPPER_BODIES
 from .core.grasps import Grasp
 from .models import PANDA_URDF_URL, ConfigureParser
 from .scenario import BoardParams, Scenario
 
 BOARD_MODEL = "board"
 BOARD_BODY = "board"
-GRIPPER_BODIES = (
-    "panda_link7",
-    "panda_link8",
-    "panda_hand",
-    "panda_leftfinger",
-    "panda_rightfinger",
-)
 _NQ = panda.NUM_JOINTS + 2  # arm joints + two fingers
 
 
