@@ -42,3 +42,11 @@ def test_unknown_scenario_exits_2(tmp_path):
     assert proc.returncode == 2
     assert "no scenario named 'Nope'" in proc.stderr
     assert not out.exists()
+
+
+def test_demo_rejects_a_non_positive_duration(tmp_path):
+    out = tmp_path / "replay.html"
+    proc = _run("demo", "--duration", "-1", "--html", str(out))
+    assert proc.returncode == 2
+    assert "must be a positive number" in proc.stderr
+    assert not out.exists()

@@ -9,6 +9,17 @@ import argparse
 from pathlib import Path
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (argparse reports the error and exits 2)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """The ``--scenario-file`` and ``--scenario`` options every simulating command takes."""
     p.add_argument(

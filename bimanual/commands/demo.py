@@ -2,13 +2,13 @@
 
 from pathlib import Path
 
-from . import add_scenario_args, load_scenario_from_args
+from . import add_scenario_args, load_scenario_from_args, positive_float
 
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("demo", help="simulate the workcell holding the board")
     add_scenario_args(p)
-    p.add_argument("--duration", type=float, default=3.0, help="simulated time [s]")
+    p.add_argument("--duration", type=positive_float, default=3.0, help="simulated time [s]")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
     p.set_defaults(func=run)
 
