@@ -7,6 +7,7 @@ must stay where it started; optionally one arm lets go half-way and the other ho
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +57,7 @@ def HoldFeedforwardTorques(
     scenario = station.scenario()
     p_com = X_WB.translation()
     p_grasps = np.array([(X_WB @ RigidTransform(grasps[a].X_BG)).translation() for a in arms])
-    w_ext = statics.gravity_wrench(scenario.board.mass_kg, p_com)
+    w_ext = statics.gravity_wrench(scenario.board.mass_kg)
     w_W = statics.min_norm_hold_wrenches(p_com, p_grasps, w_ext)
     out = {}
     for arm, w in zip(arms, w_W, strict=True):
@@ -133,8 +134,6 @@ def SimulateHold(
         meshcat: record into this Meshcat; ``html`` then receives the replay.
         html: path of a self-contained HTML replay (needs ``meshcat``).
     """
-    import time
-
     if html is not None and meshcat is None:
         raise ValueError("an HTML replay needs a Meshcat")
     if release_arm is not None and release_arm not in scenario.arms:

@@ -181,10 +181,8 @@ def load_scenario(filename: str | Path | None = None, scenario_name: str = "Defa
     raw = _read_raw(path)
     if scenario_name not in raw:
         raise ScenarioError(f"{path}: no scenario named '{scenario_name}' (have {list(raw)})")
-    raw_scenario = raw[scenario_name]
-    if isinstance(raw_scenario, dict):
-        raw_scenario = {k: v for k, v in raw_scenario.items() if k != "<<"}
-    _check_fields(raw_scenario, Scenario, "", f"{path} [{scenario_name}]")
+    # PyYAML has already resolved anchors and ``<<`` merge keys.
+    _check_fields(raw[scenario_name], Scenario, "", f"{path} [{scenario_name}]")
     try:
         scenario = yaml_load_typed(
             schema=Scenario,

@@ -166,7 +166,7 @@ class _ArmCommand(LeafSystem):
         if self._v.HasValue(context):
             x[_NQ : _NQ + 7] = self._v.Eval(context)
         width = self._w.Eval(context)[0] if self._w.HasValue(context) else self._default_opening
-        x[7:9] = np.clip(0.5 * width, 0.0, panda.FINGER_TRAVEL)
+        x[7:9] = min(max(0.5 * width, 0.0), panda.FINGER_TRAVEL)
         output.SetFromVector(x)
 
     def CalcFeedforward(self, context: Context, output) -> None:
@@ -237,7 +237,6 @@ class BimanualStation(Diagram):
                 self._grasps[key] = grasp
 
         # The weld is the grasp: the gripper does not collide with the board.
-        inspector = scene_graph.model_inspector()
         board_geometries = GeometrySet(plant.GetCollisionGeometriesForBody(board_body))
         for arm in self.arms:
             instance = plant.GetModelInstanceByName(arm)
@@ -246,9 +245,18 @@ class BimanualStation(Diagram):
             scene_graph.collision_filter_manager().Apply(
                 CollisionFilterDeclaration().ExcludeBetween(GeometrySet(ids), board_geometries)
             )
-        del inspector
 
         plant.Finalize()
+        # The bases are welded to the world: their poses are fixed once finalized.
+        default_context = plant.CreateDefaultContext()
+        self._X_WBase = {
+            arm: plant.CalcRelativeTransform(
+                default_context,
+                plant.world_frame(),
+                plant.GetFrameByName("panda_link0", plant.GetModelInstanceByName(arm)),
+            )
+            for arm in self.arms
+        }
         self._plant = plant
         self._scene_graph = scene_graph
         self._board_instance = board_instance
@@ -353,12 +361,8 @@ class BimanualStation(Diagram):
         return [g for (a, _), g in self._grasps.items() if a == arm]
 
     def X_WBase(self, arm: str) -> RigidTransform:
-        """Pose of ``arm``'s base (``panda_link0``) in the world."""
-        plant = self._plant
-        frame = plant.GetFrameByName(
-            "panda_link0", plant.GetModelInstanceByName(self._check_arm(arm))
-        )
-        return plant.CalcRelativeTransform(plant.CreateDefaultContext(), plant.world_frame(), frame)
+        """Pose of ``arm``'s base (``panda_link0``) in the world (welded, so fixed)."""
+        return self._X_WBase[self._check_arm(arm)]
 
     # Context helpers --------------------------------------------------------------------
 

@@ -93,7 +93,7 @@ from bimanual.core import kinematics
 from bimanual.core.dynamics import DEFAULT_FINGER_OPENING, gravity_torques
 from bimanual.core.grasps import Grasp, GripperModel
 from bimanual.core.panda import NUM_JOINTS, TAU_MAX
-from bimanual.core.statics import GRAVITY, skew
+from bimanual.core.statics import GRAVITY, skew, wrench_about_origin
 from bimanual.errors import BimanualError
 
 SOLVERS = ("ipm", "highs", "highs-block", "clarabel")
@@ -224,9 +224,7 @@ def operation_wrench_about_com(
     for name, a in (("point_B", p), ("force_B", f), ("torque_B", tau)):
         if a.ndim == 0 or a.shape[-1] != 3 or not np.all(np.isfinite(a)):
             raise StabilityInputError(f"{name} must be finite with 3 entries, got {a}")
-    m = tau + np.cross(p, f)
-    f = np.broadcast_to(f, m.shape)
-    return np.concatenate((m, f), axis=-1)
+    return wrench_about_origin(p, f, tau)
 
 
 def _operation_wrench(operation_wrench_B, n: int) -> np.ndarray:

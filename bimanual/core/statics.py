@@ -32,9 +32,18 @@ def shift_matrix(p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
     return A
 
 
-def gravity_wrench(mass: float, p_W_com: np.ndarray, g: float = GRAVITY) -> np.ndarray:
-    """The weight of a body as a world-frame wrench about its centre of mass."""
-    del p_W_com  # about the COM the weight has no moment
+def wrench_about_origin(p: np.ndarray, f: np.ndarray, tau: np.ndarray | None = None) -> np.ndarray:
+    """The wrench ``[tau + p x f; f]`` about the origin of a force f applied at p plus a
+    pure moment tau, all in one frame, batched over (..., 3) [m, N, N m] -> (..., 6)."""
+    p = np.asarray(p, dtype=float)
+    f = np.asarray(f, dtype=float)
+    m = np.cross(p, f) if tau is None else np.asarray(tau, dtype=float) + np.cross(p, f)
+    return np.concatenate((m, np.broadcast_to(f, m.shape)), axis=-1)
+
+
+def gravity_wrench(mass: float, g: float = GRAVITY) -> np.ndarray:
+    """The weight of a body as a world-frame wrench about its centre of mass (where it
+    has no moment), z up."""
     return np.array([0.0, 0.0, 0.0, 0.0, 0.0, -mass * g])
 
 

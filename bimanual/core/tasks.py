@@ -84,6 +84,7 @@ import yaml
 
 from ..errors import BimanualError, OutputError
 from ..io import atomic_write_text
+from .statics import wrench_about_origin
 
 KINDS = ("cut", "drill")
 """Operation kinds."""
@@ -294,7 +295,7 @@ class Operation:
     def wrench_B(self) -> np.ndarray:
         """(6,) wrench [m; f] on the board about its COM, in B [N m, N]:
         ``[torque_B + point_B x force_B; force_B]``."""
-        return np.concatenate([self.torque_B + np.cross(self.point_B, self.force_B), self.force_B])
+        return wrench_about_origin(self.point_B, self.force_B, self.torque_B)
 
     def wrench_W(self, X_WB) -> np.ndarray:
         """(6,) wrench [m; f] on the board about its COM, in the world [N m, N], with the
@@ -606,6 +607,13 @@ def _positive(value, name: str) -> float:
     return x
 
 
+def _non_negative(value, name: str) -> float:
+    x = _number(value, f"parameter '{name}'")
+    if x < 0:
+        raise TaskError(f"parameter '{name}' must be non-negative, got {x}")
+    return x
+
+
 def _range(value, name: str, lower: float = 0.0) -> tuple[float, float]:
     try:
         lo, hi = value
@@ -619,9 +627,7 @@ def _range(value, name: str, lower: float = 0.0) -> tuple[float, float]:
 
 def _region(board: BoardSpec, margin_m: float) -> np.ndarray:
     """Half extents (hx, hy) [m] of the part of the top face at least margin_m inside."""
-    margin = _number(margin_m, "parameter 'margin_m'")
-    if margin < 0:
-        raise TaskError(f"parameter 'margin_m' must be non-negative, got {margin}")
+    margin = _non_negative(margin_m, "margin_m")
     h = board.half_extents_m[:2] - margin
     if np.any(h <= 0):
         raise TaskError(
@@ -850,9 +856,7 @@ def generate_drilling(
     if n_holes < 1:
         raise TaskError("parameter 'n_holes' must be at least 1")
     forces = _range(force_range_N, "force_range_N")
-    torque = _number(torque_N_m, "parameter 'torque_N_m'")
-    if torque < 0:
-        raise TaskError(f"parameter 'torque_N_m' must be non-negative, got {torque}")
+    torque = _non_negative(torque_N_m, "torque_N_m")
     duration = _positive(duration_s, "duration_s")
     min_distance = _number(min_distance_m, "parameter 'min_distance_m'")
     h = _region(board, margin_m)
@@ -946,9 +950,7 @@ def generate_combined(
     if not 0 <= angle < 90:
         raise TaskError(f"parameter 'pressing_angle_deg' must be in [0, 90), got {angle}")
     feed = _positive(feed_speed_m_s, "feed_speed_m_s")
-    torque = _number(torque_N_m, "parameter 'torque_N_m'")
-    if torque < 0:
-        raise TaskError(f"parameter 'torque_N_m' must be non-negative, got {torque}")
+    torque = _non_negative(torque_N_m, "torque_N_m")
     drill_duration = _positive(drill_duration_s, "drill_duration_s")
     min_distance = _number(min_hole_distance_m, "parameter 'min_hole_distance_m'")
     h = _region(board, margin_m)
