@@ -1,1 +1,49 @@
-"""Planners (ours and the baselines) behind one interface."""
+"""Planners (ours and the baselines) behind one interface.
+
+A planner is a callable ``plan_task(task, scenario=None, *, seed=0, online=False,
+params=None) -> Plan`` (:class:`bimanual.core.plan.Plan`); :func:`get_planner` looks one
+up by name. Every planner writes the same plan format, checked by
+:func:`bimanual.core.validate.validate_plan` and simulated by :mod:`bimanual.simulate`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+from bimanual.errors import BimanualError
+
+# name -> "module:function"
+PLANNERS = {
+    "ours": "bimanual.planners.ours:plan_task",
+}
+
+
+class PlannerError(BimanualError):
+    """An unknown planner, or a planner that cannot plan the task."""
+
+
+class NoPlanError(PlannerError):
+    """No plan exists for the task (e.g. an operation no configuration can resist).
+
+    Attributes:
+        operation: the id of the operation that fails (or None).
+        best_u: the lowest utilisation found for it (inf if none was checked).
+    """
+
+    def __init__(self, message: str, operation: str | None = None, best_u: float = float("inf")):
+        super().__init__(message)
+        self.operation = operation
+        self.best_u = best_u
+
+
+def planner_names() -> tuple[str, ...]:
+    return tuple(PLANNERS)
+
+
+def get_planner(name: str) -> Callable:
+    """The planning function called ``name`` (one of :data:`PLANNERS`)."""
+    if name not in PLANNERS:
+        raise PlannerError(f"unknown planner {name!r}; expected one of {', '.join(PLANNERS)}")
+    module, func = PLANNERS[name].split(":")
+    return getattr(importlib.import_module(module), func)

@@ -1,0 +1,81 @@
+"""``bimanual plan``: plan a task, or check a plan file.
+
+bimanual plan TASK.yaml [--planner ours] [--online] [--seed N] -o plan.json
+bimanual plan --check plan.json
+"""
+
+from pathlib import Path
+
+from . import add_scenario_args, load_scenario_from_args
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "plan",
+        help="plan a task (stable configurations, regrasps, intermediates) or check a plan",
+        description="Plans TASK.yaml and writes the plan as JSON (atomically), printing a "
+        "summary; or, with --check, re-checks a plan file independently of the planner "
+        "(operations covered in order, FK, joint limits, collisions, stability).",
+    )
+    p.add_argument("task", nargs="?", type=Path, help="task YAML (bimanual task generate)")
+    p.add_argument("-o", "--output", type=Path, help="plan JSON to write")
+    p.add_argument("--planner", default="ours", help="planner name (default: ours)")
+    p.add_argument("--online", action="store_true", help="operations revealed one at a time")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--check", type=Path, metavar="PLAN", help="check a plan file and exit")
+    add_scenario_args(p)
+    p.set_defaults(func=run)
+
+
+def summary(plan) -> str:
+    s = plan.stats
+    kinds: dict[str, int] = {}
+    for seg in plan.segments:
+        kinds[seg.kind] = kinds.get(seg.kind, 0) + 1
+    lines = [
+        f"planner {plan.planner.get('name')}"
+        f"{' (online)' if plan.planner.get('online') else ''}, seed {plan.planner.get('seed')}: "
+        f"{len(plan.task)} operations, {len(plan.segments)} segments "
+        f"({', '.join(f'{v} {k}' for k, v in kinds.items())})",
+        f"regrasps {plan.regrasps()}, intermediate configurations {plan.intermediates()}, "
+        f"worst utilisation {plan.worst_utilisation():.3f}, "
+        f"planning time {s.get('planning_time_s', float('nan')):.2f} s",
+    ]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from ..core.plan import Plan
+    from ..core.tasks import load_task
+    from ..errors import BimanualError
+
+    if args.check is not None:
+        if args.task is not None or args.output is not None:
+            raise BimanualError("plan: --check takes only the plan file")
+        from ..core.validate import validate_plan
+
+        plan = Plan.load(args.check)
+        report = validate_plan(plan, load_scenario_from_args(args))
+        if report.ok:
+            print(f"{args.check}: ok ({len(plan.segments)} segments checked)")
+            return 0
+        print(f"{args.check}: {len(report.problems)} problem(s)")
+        for problem in report.problems:
+            print(f"  - {problem}")
+        return 1
+    if args.task is None or args.output is None:
+        raise BimanualError("plan: give TASK.yaml and -o plan.json (or --check PLAN)")
+    from ..planners import get_planner
+
+    planner = get_planner(args.planner)
+    task = load_task(args.task)
+    scenario = load_scenario_from_args(args)
+    plan = planner(task, scenario, seed=args.seed, online=args.online)
+    plan.scenario = {
+        "file": None if args.scenario_file is None else str(args.scenario_file),
+        "name": args.scenario,
+    }
+    plan.save(args.output)
+    print(summary(plan))
+    print(f"wrote {args.output}")
+    return 0

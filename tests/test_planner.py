@@ -1,0 +1,186 @@
+"""The planner: candidates, the fewest-regrasp search, transitions, plan files, errors.
+
+Plans are checked with the independent checker (bimanual.core.validate) every time. A
+coarse performance map keeps the tests fast (the default map's build takes ~15 s).
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bimanual.core.candidates import CandidateParams, generate_candidates
+from bimanual.core.graph import brute_force_min_regrasps
+from bimanual.core.performance_map import MapParams, build_map
+from bimanual.core.plan import Plan
+from bimanual.core.tasks import BoardSpec, Operation, Task, generate_task, save_task
+from bimanual.core.validate import validate_plan
+from bimanual.planners import NoPlanError, PlannerError, get_planner
+from bimanual.planners.ours import (
+    PlannerParams,
+    initial_configuration,
+    make_workcell,
+    plan_task,
+)
+
+SMALL_MAP = MapParams(resolution=0.15, num_directions=14, num_rotations=4, num_q7=8)
+FAST = PlannerParams(candidates=CandidateParams(grasps_per_arm=6, num_q7=8))
+
+
+@pytest.fixture(scope="module")
+def pmap():
+    return build_map(SMALL_MAP, workers=1)
+
+
+def drill(op_id: str, x: float, y: float, force: float = 18.0, torque: float = 1.0) -> Operation:
+    return Operation(op_id, "drill", [x, y, 0.01], [0, 0, -force], [0, 0, torque], 2.0)
+
+
+def task_of(*ops: Operation) -> Task:
+    return Task(board=BoardSpec(), seed=None, operations=tuple(ops))
+
+
+def stats_free(plan: Plan) -> dict:
+    d = plan.to_json()
+    d["stats"] = {k: v for k, v in d["stats"].items() if not k.endswith("_s")}
+    return d
+
+
+def test_a_light_drill_the_initial_hold_resists_needs_no_regrasp(pmap):
+    # 5 N and 0.2 N m at the centre: the initial hold's u is about 0.9.
+    light = drill("d0", 0.0, 0.0, force=5.0, torque=0.2)
+    plan = plan_task(task_of(light), params=FAST, performance_map=pmap)
+    assert plan.regrasps() == 0
+    assert [s.kind for s in plan.segments] == ["operate"]
+    assert validate_plan(plan).ok, validate_plan(plan).problems
+
+
+def test_search_finds_the_brute_force_minimum(pmap):
+    # Drills near each short edge force the default short-edge grasps to move.
+    task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.0, 0.12))
+    plan = plan_task(task, params=FAST, performance_map=pmap)
+    workcell, scenario = make_workcell(task)
+    init = initial_configuration(task, scenario, workcell)
+    from bimanual.planners.ours import _grasp_obj
+
+    cs = generate_candidates(
+        workcell, list(task.operations),
+        (init.X_WB, _grasp_obj(init, "left"), _grasp_obj(init, "right"),
+         init.q["left"], init.q["right"]),
+        FAST.candidates, pmap, np.random.default_rng([0, 1]),
+    )  # fmt: skip
+    # The search's minimum over the candidates left after pruning the configurations
+    # that no transition reaches equals the exhaustive one.
+    stable = cs.stable.copy()
+    for m, n in plan.stats["pruned"]:
+        stable[m, n] = False
+    columns = [np.flatnonzero(row) for row in stable]
+    best = brute_force_min_regrasps(cs.node_set(), columns, 0)
+    assert best >= 1
+    assert brute_force_min_regrasps(cs.node_set(), cs.columns(), 0) <= best
+    assert plan.stats["graph_regrasps"] == best
+    assert plan.regrasps() == best
+    report = validate_plan(plan)
+    assert report.ok, report.problems
+    assert plan.intermediates() >= 1
+
+
+def test_same_seed_same_plan(pmap):
+    task = task_of(drill("a", 0.2, 0.1))
+    a = plan_task(task, seed=3, params=FAST, performance_map=pmap)
+    b = plan_task(task, seed=3, params=FAST, performance_map=pmap)
+    assert stats_free(a) == stats_free(b)
+
+
+def test_plan_json_round_trip(pmap, tmp_path):
+    task = task_of(drill("a", 0.2, 0.1))
+    plan = plan_task(task, params=FAST, performance_map=pmap)
+    path = plan.save(tmp_path / "plan.json")
+    again = Plan.load(path)
+    a, b = plan.to_json(), again.to_json()
+    assert json.dumps(a, sort_keys=True).count(":") == json.dumps(b, sort_keys=True).count(":")
+    np.testing.assert_allclose(_numbers(a), _numbers(b), rtol=0, atol=1e-12)
+    assert validate_plan(again).ok
+
+
+def _numbers(d) -> list[float]:
+    if isinstance(d, dict):
+        return [x for k in sorted(d) for x in _numbers(d[k])]
+    if isinstance(d, list):
+        return [x for v in d for x in _numbers(v)]
+    if isinstance(d, bool) or d is None or isinstance(d, str):
+        return []
+    return [float(d)]
+
+
+def test_combined_task_plan_is_accepted_by_the_checker(pmap):
+    task = generate_task("combined", 0)
+    plan = plan_task(task, params=FAST, performance_map=pmap)
+    report = validate_plan(plan)
+    assert report.ok, report.problems
+    covered = [o for s in plan.segments if s.kind == "operate" for o in s.operations]
+    assert covered == [op.id for op in task.operations]
+    assert plan.worst_utilisation() <= 1.0
+
+
+def test_online_plan_is_valid_and_not_better_than_offline(pmap):
+    task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.21, -0.1))
+    offline = plan_task(task, params=FAST, performance_map=pmap)
+    online = plan_task(task, online=True, params=FAST, performance_map=pmap)
+    assert online.planner["online"] is True
+    assert validate_plan(online).ok
+    assert online.regrasps() >= offline.regrasps()
+
+
+def test_impossible_force_names_the_operation(pmap):
+    task = task_of(drill("fine", 0.0, 0.0), drill("huge", 0.0, 0.0, force=800.0))
+    with pytest.raises(NoPlanError, match="operation 'huge'") as info:
+        plan_task(task, params=FAST, performance_map=pmap)
+    assert info.value.operation == "huge"
+    assert info.value.best_u > 1.0
+
+
+def test_unknown_planner():
+    with pytest.raises(PlannerError, match="unknown planner 'nope'"):
+        get_planner("nope")
+    assert get_planner("ours") is plan_task
+
+
+def _cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "bimanual.cli", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path):
+    out = tmp_path / "plan.json"
+    task = tmp_path / "task.yaml"
+    save_task(task_of(drill("d0", 0.0, 0.0)), task)
+    proc = _cli("plan", str(task), "--planner", "nope", "-o", str(out))
+    assert proc.returncode == 2 and "unknown planner 'nope'" in proc.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "board: {size_m: [0.6, 0.4, 0.02], mass_kg: 2.4}\noperations:\n  - id: x\n    kind: saw\n"
+    )
+    proc = _cli("plan", str(bad), "-o", str(out))
+    assert proc.returncode == 2 and "operation 'x'" in proc.stderr
+    proc = _cli("plan", "--check", str(bad))
+    assert proc.returncode == 2 and "not valid JSON" in proc.stderr
+    assert not out.exists()
+
+
+def test_cli_check_reports_a_tampered_plan(pmap, tmp_path):
+    light = drill("d0", 0.0, 0.0, force=5.0, torque=0.2)
+    plan = plan_task(task_of(light), params=FAST, performance_map=pmap)
+    good = plan.save(tmp_path / "good.json")
+    proc = _cli("plan", "--check", str(good))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    d = json.loads(good.read_text())
+    d["segments"][0]["q_left"][1] += 0.3  # the left hand no longer at its grasp
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    proc = _cli("plan", "--check", str(bad))
+    assert proc.returncode == 1
+    assert "segment 0" in proc.stdout
