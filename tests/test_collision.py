@@ -655,3 +655,91 @@ def test_held_by_instance_names_and_no_self_collision(model):
         qL[0], qR[0], X_WB[0], "left", influence_distance=0.3, return_labels=True
     )[2]
     assert not any(_row_class(lab).endswith("_self") for lab in labels)
+
+
+def _assert_same_rows(rows, rows0):
+    """The same rows from the tracker and distance_constraints (two implementations):
+    sorted distances equal to rounding, and each pair's distance and gradient (pairs
+    with exactly equal distances, such as mirrored spheres, may come in either order)."""
+    (d, J, labels), (d0, J0, labels0) = rows, rows0
+    np.testing.assert_allclose(d, d0, rtol=0, atol=1e-12)
+    real = [k for k, lab in enumerate(labels0) if lab]
+    assert sorted(labels) == sorted(labels0)
+    for k in real:
+        i = labels.index(labels0[k])
+        assert d[i] == pytest.approx(d0[k], abs=1e-12)
+        np.testing.assert_allclose(J[i], J0[k], rtol=0, atol=1e-9)
+
+
+def test_tracker_rows_equal_distance_constraints_along_a_motion(model):
+    """The tracker's cached candidates give the rows of distance_constraints at every
+    tick of a motion that carries the board past the obstacle and folds the arms together,
+    while refreshing only now and then; a change of holders refreshes."""
+    rng = np.random.default_rng(21)
+    qL0, qR0, X_GB = _constraint_case()
+    qL1 = qL0 + rng.uniform(-0.6, 0.6, 7)
+    qR1 = qR0 + rng.uniform(-0.6, 0.6, 7)
+    tracker = model.distance_constraint_tracker(12, influence_distance=0.1, cache_margin=0.03)
+    held = "left"
+    n = 120
+    for k, s in enumerate(np.linspace(0.0, 1.0, n)):
+        qL, qR = (1 - s) * qL0 + s * qL1, (1 - s) * qR0 + s * qR1
+        X_WB = _held_board(model, qL, X_GB)
+        if k == n // 2:
+            held = ("left", "right")
+            refreshes = tracker.refreshes
+        d, J, labels = tracker(qL, qR, X_WB, held, return_labels=True)
+        if k == n // 2:
+            assert tracker.refreshes == refreshes + 1
+        d0, J0, labels0 = model.distance_constraints(
+            qL, qR, X_WB, held, num_constraints=12, return_labels=True
+        )
+        _assert_same_rows((d, J, labels), (d0, J0, labels0))
+        np.testing.assert_array_equal(
+            tracker.frames[0], C.arm_body_frames(qL, model.X_WBase["left"])
+        )
+    assert tracker.calls == n
+    assert 2 <= tracker.refreshes < n // 2
+
+
+def test_tracker_displacement_bound_is_conservative(model):
+    """After a refresh, a step that moves a sphere by more than the margin refreshes, and
+    between refreshes no pair outside the candidates gets below the influence distance."""
+    rng = np.random.default_rng(22)
+    tracker = model.distance_constraint_tracker(40, influence_distance=0.15, cache_margin=0.02)
+    for _ in range(20):
+        qL, qR = rng.uniform(Q_MIN, Q_MAX), rng.uniform(Q_MIN, Q_MAX)
+        X_WB = random_board_poses(rng, 1)[0]
+        tracker.reset()
+        tracker(qL, qR, X_WB, "right")
+        step = rng.normal(size=(2, 7))
+        step *= 0.01 / np.abs(step).sum()
+        before = tracker.refreshes
+        for k in range(1, 30):
+            dq = k * step
+            rows = tracker(qL + dq[0], qR + dq[1], X_WB, "right", return_labels=True)
+            rows0 = model.distance_constraints(
+                qL + dq[0], qR + dq[1], X_WB, "right", influence_distance=0.15,
+                num_constraints=40, return_labels=True,
+            )  # fmt: skip
+            _assert_same_rows(rows, rows0)
+        assert tracker.refreshes > before  # the steps add up past the margin
+
+
+def test_tracker_without_board_and_without_self_collision():
+    rng = np.random.default_rng(23)
+    lean = C.WorkcellCollisionModel.from_scenario(self_collision=False)
+    for m in (lean, C.WorkcellCollisionModel.from_scenario()):
+        tracker = m.distance_constraint_tracker(20, influence_distance=0.2)
+        qL, qR = rng.uniform(Q_MIN, Q_MAX), rng.uniform(Q_MIN, Q_MAX)
+        step = rng.normal(scale=0.003, size=(2, 7))
+        for k in range(40):
+            q = (qL + k * step[0], qR + k * step[1])
+            rows = tracker(*q, None, return_labels=True)
+            rows0 = m.distance_constraints(
+                *q, None, influence_distance=0.2, num_constraints=20, return_labels=True
+            )
+            _assert_same_rows(rows, rows0)
+        assert tracker.refreshes < 40
+    with pytest.raises(ValueError, match="num_constraints"):
+        lean.distance_constraint_tracker(-1)

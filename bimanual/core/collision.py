@@ -9,7 +9,8 @@ The model answers three questions, fast and batched:
 - :meth:`WorkcellCollisionModel.distance_constraints`: for the QP controller, the smallest
   signed distances ``d`` and their gradients ``J = dd/dq`` with respect to the 14 joint
   positions ``[q_left, q_right]``, so that ``d + J qdot dt >= d_safe`` is the linearised
-  collision constraint of one control tick.
+  collision constraint of one control tick; :class:`DistanceConstraintTracker` gives the
+  same rows tick after tick at a fraction of the cost.
 
 Geometry (monogram notation, ``X_AB`` is the pose of frame B in frame A, 4x4, [m]):
 
@@ -63,15 +64,24 @@ distance of one sphere pair per body pair, then the exact minimum of the body pa
 the smallest lower bound). :meth:`~WorkcellCollisionModel.distance_constraints` (one
 configuration, where the number of numpy calls rather than of pairs sets the cost) keeps
 the body pairs whose bound is below the influence distance and evaluates all their
-sphere pairs. The forward kinematics is a compact product of the seven DH transforms
-(:func:`arm_body_frames`, equal to :func:`bimanual.core.kinematics.link_transforms` to
-rounding, and several times faster for a single configuration). Batches are processed in
+sphere pairs. A control loop uses a :class:`DistanceConstraintTracker` instead: at a
+*refresh* it collects every sphere pair and point-box pair below the influence distance
+plus a margin (the candidates), and it evaluates only those, all at once as points
+against boxes (a sphere pair is a point against a box of size 0), until the arms or the
+board have moved enough that a pair outside them could come within the influence
+distance (an exact displacement bound, no assumption on the motion). Its rows are those
+of ``distance_constraints``, computed by this second, independent route (the tests
+compare them). The forward kinematics is a
+compact product of the seven DH transforms (:func:`arm_body_frames`, equal to
+:func:`bimanual.core.kinematics.link_transforms` to rounding, and several times faster
+for a single configuration). Batches are processed in
 blocks of :data:`CHUNK_SIZE` configurations; ``benchmarks/bench_collision.py`` measures
 the costs.
 """
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -116,6 +126,7 @@ GRIPPER_BODIES = (
 DEFAULT_FINGER_OPENING = 0.02  # opening between the fingers [m] (the default board thickness)
 DEFAULT_INFLUENCE_DISTANCE = 0.10  # rows of distance_constraints below this distance [m]
 DEFAULT_BOARD_EDGE_SPACING = 0.02  # board edge samples of distance_constraints [m]
+DEFAULT_CACHE_MARGIN = 0.03  # candidate margin of DistanceConstraintTracker [m]
 
 SPHERE_RADII = np.array([r for spheres in COLLISION_SPHERES.values() for r, _ in spheres])
 SPHERE_CENTRES_BODY = np.array([c for spheres in COLLISION_SPHERES.values() for _, c in spheres])
@@ -395,6 +406,19 @@ def _cross_last(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+# Levi-Civita symbol: cross(a, b)_i = eps_ijk a_j b_k.
+_EPS = np.zeros((3, 3, 3))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
+del _i, _j, _k
+
+
+def _cross_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product along the last axis (broadcast) as one einsum: cheaper than
+    _cross_last for the few vectors of one configuration."""
+    return np.einsum("ijk,...j,...k->...i", _EPS, a, b)
 
 
 def _take2(a: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -1088,7 +1112,22 @@ class WorkcellCollisionModel:
         self._pb_pad_arm = np.where(
             self._pb_pad[: 2 * NUM_BODIES] < n_arm, self._pb_pad[: 2 * NUM_BODIES], n_arm
         )
+        self._pb_seg_of = np.repeat(np.arange(len(starts)), counts)  # segment of each point
+        self._pb_h = np.concatenate((self._box_h, self._board_h[None]))  # boxes, then board
+        # Largest displacement of any board point for a change of the board pose:
+        # |dp| <= |dt| + ||dR||_2 |b| with |b| <= the half diagonal (see the tracker).
+        self._board_radius = float(np.linalg.norm(self._board_h))
         self._pb_box_att = np.r_[np.full(nb, _STATIC), _BOARD]
+        # For _TickCandidates: the points column of each point-box point in _tick_rows
+        # (arm spheres in P, then the board samples and box corners), the group key base,
+        # and the attachment codes of (box, point) pairs.
+        self._pb_col = np.r_[self._sph_ids, 2 * _PTS + np.arange(n_board + 8 * nb)]
+        self._n_tick_points = {False: 2 * _PTS, True: 2 * _PTS + n_board + 8 * nb}
+        self._pb_nseg = len(starts)
+        self._pb_group_base = len(self._bp_R)
+        self._pb_att_pair = np.stack(
+            np.broadcast_arrays(self._pb_box_att[:, None], self._pb_att[None, :])[::-1], axis=-1
+        )  # (boxes, points, 2): [point's code, box's code]
         self._pb_not_allowed = {}
         for held in self._board_allowed:
             allowed = np.zeros((nb + 1, len(self._pb_r)), dtype=bool)
@@ -1103,6 +1142,8 @@ class WorkcellCollisionModel:
             arm_names + self._board_feature_names + [f"corner{c}" for c in range(8)] * nb
         )
         self._box_corners_T = self._box_corners.reshape(-1, 3).T.copy()
+        # Axes of the "boxes" of _tick_rows: identity (a sphere), the static boxes.
+        self._R_all_static = np.concatenate((np.eye(3)[None], self._box_R))
 
     # Inputs -----------------------------------------------------------------------------
 
@@ -1379,9 +1420,7 @@ class WorkcellCollisionModel:
           (exact; it catches a box corner under the middle of the board). Apart, the
           smallest board row is thus within half the spacing below the exact box-box
           distance of :meth:`min_distances`. Overlapping, the rows are the samples'
-          (negative) penetrations, not the box-box penetration depth. Boxes whose
-          face-normal separation from the board exceeds the influence distance are
-          skipped.
+          (negative) penetrations, not the box-box penetration depth.
 
         Gradient. A row's distance d is between a point p_A on body A and p_B on body B
         with unit normal n (d grows when A moves along n relative to B), so
@@ -1415,22 +1454,14 @@ class WorkcellCollisionModel:
             d: (K,) [m]; J: (K, 14) [m/rad], columns [q_left, q_right]; labels (K,) list
             of str if return_labels.
         """
-        q = np.empty((2, NUM_JOINTS))
-        for a, (name, qa) in enumerate((("q_left", q_left), ("q_right", q_right))):
-            qa = np.asarray(qa, dtype=float)
-            if qa.shape != (NUM_JOINTS,):
-                raise ValueError(f"{name} must be one configuration (7,), got shape {qa.shape}")
-            q[a] = qa
-        if X_WB is not None:
-            X_WB = np.asarray(X_WB, dtype=float)
-            if X_WB.shape != (4, 4):
-                raise ValueError(f"X_WB must be one 4x4 pose or None, got shape {X_WB.shape}")
+        q = self._tick_q(q_left, q_right)
+        X_WB = self._tick_board(X_WB)
         w = self._tick_openings(finger_openings)
         influence = float(influence_distance)
+        if num_constraints is not None and num_constraints < 0:
+            raise ValueError(f"num_constraints must be >= 0, got {num_constraints}")
         held = self._held(held_by)
-        X = _body_frames(q, self._X_WBase2, w)
-        F = X[:, :, :3, :].transpose(0, 2, 1, 3).reshape(2, 3, NUM_BODIES * 4)
-        P = (F @ _POINTS_HOM).transpose(1, 0, 2).reshape(3, 2 * _PTS)
+        X, P = self._tick_frames_points(q, w)
         parts = [
             self._sphere_pair_rows(P, influence),
             self._point_box_rows(P, X_WB, held, influence),
@@ -1438,8 +1469,6 @@ class WorkcellCollisionModel:
         d = np.concatenate([p[0] for p in parts])
         order = np.argsort(d, kind="stable")
         if num_constraints is not None:
-            if num_constraints < 0:
-                raise ValueError(f"num_constraints must be >= 0, got {num_constraints}")
             order = order[:num_constraints]
         d = d[order]
         pts = np.concatenate([p[1] for p in parts], axis=1)[:, order]  # (3 [pA, pB, n], K, 3)
@@ -1453,6 +1482,192 @@ class WorkcellCollisionModel:
             pad = num_constraints - len(d)
             d = np.r_[d, np.full(pad, influence)]
             J = np.vstack((J, np.zeros((pad, 2 * NUM_JOINTS))))
+            if labels is not None:
+                labels += [""] * pad
+        if return_labels:
+            return d, J, labels
+        return d, J
+
+    def distance_constraint_tracker(
+        self,
+        num_constraints: int,
+        *,
+        influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
+        cache_margin: float = DEFAULT_CACHE_MARGIN,
+    ) -> DistanceConstraintTracker:
+        """A :class:`DistanceConstraintTracker`: :meth:`distance_constraints` for a control
+        loop, the same rows at a fraction of the cost (see there)."""
+        return DistanceConstraintTracker(
+            self,
+            num_constraints,
+            influence_distance=influence_distance,
+            cache_margin=cache_margin,
+        )
+
+    # One configuration: the steps of distance_constraints -------------------------------
+
+    def _tick_q(self, q_left, q_right) -> np.ndarray:
+        q = np.empty((2, NUM_JOINTS))
+        for a, (name, qa) in enumerate((("q_left", q_left), ("q_right", q_right))):
+            qa = np.asarray(qa, dtype=float)
+            if qa.shape != (NUM_JOINTS,):
+                raise ValueError(f"{name} must be one configuration (7,), got shape {qa.shape}")
+            q[a] = qa
+        return q
+
+    @staticmethod
+    def _tick_board(X_WB):
+        if X_WB is None:
+            return None
+        X_WB = np.asarray(X_WB, dtype=float)
+        if X_WB.shape != (4, 4):
+            raise ValueError(f"X_WB must be one 4x4 pose or None, got shape {X_WB.shape}")
+        return X_WB
+
+    def _tick_frames_points(self, q: np.ndarray, w: np.ndarray):
+        """Body frames X (2, 12, 4, 4) of both arms and their points P (3, 156): arm a's
+        sphere s is column ``a * 78 + s``, its body b's bounding centre ``a * 78 + 66 + b``."""
+        X = _body_frames(q, self._X_WBase2, w)
+        F = X[:, :, :3, :].transpose(0, 2, 1, 3).reshape(2, 3, NUM_BODIES * 4)
+        P = (F @ _POINTS_HOM).transpose(1, 0, 2).reshape(3, 2 * _PTS)
+        return X, P
+
+    def _tick_boxes(self, P: np.ndarray, X_WB):
+        """Points and boxes of the point-box rows: points (3, n) (arm spheres, then with a
+        board its samples and the static boxes' corners), box axes R (k, 3, 3), centres t
+        (k, 3), half extents h (k, 3) (the static boxes, then the board)."""
+        C = P.take(self._sph_ids, axis=1)
+        if X_WB is None:
+            return C, self._box_R, self._box_t, self._box_h
+        R_WB, p_WB = X_WB[:3, :3], X_WB[:3, 3]
+        pts = np.concatenate(
+            (C, R_WB @ self._board_samples_T + p_WB[:, None], self._box_corners_T), axis=1
+        )
+        R = np.concatenate((self._box_R, R_WB[None]))
+        t = np.concatenate((self._box_t, p_WB[None]))
+        h = np.concatenate((self._box_h, self._board_h[None]))
+        return pts, R, t, h
+
+    def _tick_candidates(self, P: np.ndarray, X_WB, held, threshold: float) -> _TickCandidates:
+        """The sphere pairs and (box, point) pairs whose signed distance is below threshold.
+
+        Sphere pairs: the body pairs whose bounding-sphere lower bound is below threshold,
+        then all their sphere pairs. Point-box pairs: every allowed (box, point) pair (see
+        _build_point_box_tables). Both come grouped: sphere pairs by body pair, point-box
+        pairs by (box, segment); each group gives at most one row.
+        """
+        nbp = len(self._bp_R)
+        B = P.take(self._bp_bound_flat, axis=1)
+        B = B[:, :nbp] - B[:, nbp:]
+        lower = np.sqrt(np.einsum("kp,kp->p", B, B)) - self._bp_R
+        p_k = np.flatnonzero(lower < threshold)
+        s = _ranges(self._bp_start.take(p_k), self._bp_count.take(p_k))
+        i, j = self._sp[0].take(s), self._sp[1].take(s)
+        D = P.take(i, axis=1) - P.take(j, axis=1)
+        d = np.sqrt(np.einsum("kp,kp->p", D, D)) - self._sp_r.take(s)
+        sp = s.compress(d < threshold)
+
+        pts, R, t, h = self._tick_boxes(P, X_WB)
+        n = pts.shape[1]
+        if len(R) == 0:
+            k = s = np.zeros(0, dtype=int)
+        else:
+            local = np.swapaxes(R, -1, -2) @ (pts[None] - t[:, :, None])  # (boxes, 3, points)
+            e = np.abs(local) - h[:, :, None]
+            o = np.maximum(e, 0.0)
+            o *= o
+            dist = np.sqrt(o.sum(axis=1)) + np.minimum(e.max(axis=1), 0.0) - self._pb_r[:n]
+            if X_WB is None:
+                dist[self._pb_not_allowed_arm] = np.inf
+            else:
+                dist[self._pb_not_allowed[held]] = np.inf
+            k, s = np.nonzero(dist < threshold)
+        return _TickCandidates(self, sp, k, s, X_WB is not None)
+
+    def _tick_rows(
+        self, P: np.ndarray, X_WB, cand: _TickCandidates, influence: float, num_constraints
+    ):
+        """Rows from the candidates: per group (a body pair, or a box and a segment of
+        points) its closest pair if below influence; the smallest ``num_constraints`` of
+        them (all if None), sorted by d (stable: groups in the order of the candidates).
+
+        Every candidate is a point p_A (a sphere centre, a board sample or a box corner)
+        against a box B with axes R, centre t and half extents h, minus the radii r: a
+        sphere pair is the centre of sphere A against the "box" of half extents 0 at the
+        centre of sphere B. So ``d = |max(|x| - h, 0)| + min(max_k (|x_k| - h_k), 0) - r``
+        with ``x = R^T (p_A - t)``, for all candidates at once.
+
+        Returns d (K,), points (3, K, 3): p_A, p_B (witness on B's surface), n (unit
+        normal, d grows along it when A moves); attachment codes (K, 2); group of each
+        row (K,).
+        """
+        if X_WB is None:
+            pts, T = P, np.concatenate((P, self._box_t.T), axis=1)
+            R = self._R_all_static
+        else:
+            R_WB, p_WB = X_WB[:3, :3], X_WB[:3, 3]
+            pts = np.concatenate(
+                (P, R_WB @ self._board_samples_T + p_WB[:, None], self._box_corners_T), axis=1
+            )
+            T = np.concatenate((pts, self._box_t.T, p_WB[:, None]), axis=1)
+            R = np.concatenate((self._R_all_static, R_WB[None]))
+        v = pts.take(cand.a, axis=1) - T.take(cand.b, axis=1)  # (3, c)
+        Rc = R.take(cand.rk, axis=0)  # (c, 3, 3)
+        local = np.einsum("cji,jc->ci", Rc, v)
+        e = np.abs(local) - cand.h
+        o = np.maximum(e, 0.0)
+        dist = np.sqrt(np.einsum("ci,ci->c", o, o)) + np.minimum(e.max(axis=1), 0.0)
+        dist -= cand.r
+        dmin = np.minimum.reduceat(dist, cand.starts)
+        groups = np.flatnonzero(dmin < influence)
+        groups = groups.take(np.argsort(dmin.take(groups), kind="stable"))
+        if num_constraints is not None:
+            groups = groups[:num_constraints]
+        if len(groups) == 0:
+            return np.zeros(0), np.zeros((3, 0, 3)), np.zeros((0, 2), dtype=int), groups
+        # The first candidate of smallest distance in each chosen group.
+        order = np.lexsort((dist, cand.group))
+        first = order.take(cand.starts.take(groups))
+        grad, wit = _box_witness(local.take(first, axis=0), cand.h.take(first, axis=0))
+        Rf = Rc.take(first, axis=0)
+        pA = pts.take(cand.a.take(first), axis=1).T
+        pB = T.take(cand.b.take(first), axis=1).T + np.einsum("kij,kj->ki", Rf, wit)
+        nrm = np.einsum("kij,kj->ki", Rf, grad)
+        return dmin.take(groups), np.stack((pA, pB, nrm)), cand.att.take(groups, axis=0), groups
+
+    def _group_labels(self, cand: _TickCandidates) -> list[str]:
+        """Label of each group of the candidates (see distance_constraints)."""
+        nb = len(self.boxes)
+        names = [box.name for box in self.boxes] + ["board"]
+        bp, box, segs = cand.group_info
+        out = []
+        for a, b in self._bp_att.take(bp, axis=0):  # sphere pairs: their body pairs
+            out.append(f"{self._label(a)}|{self._label(b)}")
+        for k, seg in zip(box.tolist(), segs.tolist(), strict=True):  # box k, segment seg
+            what = self._pb_seg_names[seg]
+            if seg < 2 * NUM_BODIES:
+                out.append(f"{what}|{names[k]}")
+            elif k < nb:  # a board sample vs a static box
+                out.append(f"board|{names[k]}#{what}")
+            else:  # a static box's corner vs the board
+                owner = (seg - 2 * NUM_BODIES - len(self._board_feature_names)) // 8
+                out.append(f"board|{names[owner]}#{what}")
+        return out
+
+    def _tick_assemble(self, X, P, X_WB, held, cand, influence, num_constraints, return_labels):
+        """Rows from the candidates with their Jacobians (and labels), padded to
+        num_constraints."""
+        d, pts, att, groups = self._tick_rows(P, X_WB, cand, influence, num_constraints)
+        J = self._rows_jacobian(X, pts, att, held)
+        labels = None
+        if return_labels:
+            if cand.labels is None:
+                cand.labels = self._group_labels(cand)
+            labels = [cand.labels[g] for g in groups]
+        if num_constraints is not None and len(d) < num_constraints:
+            pad = num_constraints - len(d)
+            d = np.concatenate((d, np.full(pad, influence)))
+            J = np.concatenate((J, np.zeros((pad, 2 * NUM_JOINTS))))
             if labels is not None:
                 labels += [""] * pad
         if return_labels:
@@ -1585,14 +1800,13 @@ class WorkcellCollisionModel:
             return np.zeros((0, 2 * NUM_JOINTS))
         z = X[:, 1:8, :3, 2]  # (2 arms, 7, 3)
         o = X[:, 1:8, :3, 3]
+        # Columns [z_j; -(z_j x o_j)] of both arms (6, 14) against rows [p x n, n] per side.
+        cols = np.concatenate((z, -_cross_small(z, o)), axis=2).reshape(2 * NUM_JOINTS, 6).T
         n = pts[2]
-        pn = _cross_last(pts[:2], n[None])  # (side, K, 3)
-        g = (
-            np.einsum("ski,aji->ksaj", pn, z)
-            - np.einsum("ki,aji->kaj", n, _cross_last(z, o))[:, None]
-        )
+        rows = np.concatenate((_cross_small(pts[:2], n[None]), np.broadcast_to(n, (2, K, 3))), 2)
+        g = rows @ cols  # (side, K, 14)
         M = self._att_mask[held].take(att + np.array([0, _BOARD + 1]), axis=0)  # (K, 2, 2, 7)
-        return np.einsum("ksaj,ksaj->kaj", g, M).reshape(K, 2 * NUM_JOINTS)
+        return np.einsum("skj,ksj->kj", g, M.reshape(K, 2, 2 * NUM_JOINTS))
 
 
 _NO_ROWS = (np.zeros(0), np.zeros((3, 0, 3)), np.zeros((0, 2), dtype=int), list)
@@ -1600,3 +1814,176 @@ _NO_ROWS = (np.zeros(0), np.zeros((3, 0, 3)), np.zeros((0, 2), dtype=int), list)
 
 def _empty_rows():
     return _NO_ROWS
+
+
+def _ranges(start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(start[i], start[i] + count[i])`` over i."""
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, dtype=int)
+    offset = np.repeat(start - (np.cumsum(count) - count), count)
+    return offset + np.arange(total)
+
+
+class _TickCandidates:
+    """Candidate pairs of one configuration (see WorkcellCollisionModel._tick_candidates)
+    as points against boxes (see _tick_rows), grouped: sphere pairs by body pair, then
+    point-box pairs by (box, segment of points).
+
+    Attributes:
+        a: point of each candidate (column of the points array of _tick_rows).
+        b: column of the centres array: the other sphere's centre, or a box centre.
+        rk: box axes (0: identity for a sphere, 1 + k: box k, the board last).
+        h: half extents (c, 3) [m] (0 for a sphere); r: radii to subtract [m].
+        group: group of each candidate (non-decreasing); starts: first candidate of each
+            group; att: attachment codes (groups, 2) of the group's sides A and B;
+            group_info: the body pair of each sphere group, the box and the segment of
+            each point-box group; labels: the groups' labels, computed on demand.
+    """
+
+    __slots__ = ("a", "b", "rk", "h", "r", "group", "starts", "att", "group_info", "labels")
+
+    def __init__(self, model: WorkcellCollisionModel, sp, k, s, with_board: bool):
+        n_pts = model._n_tick_points[with_board]
+        n_sp = len(sp)
+        self.a = np.concatenate((model._sp[0].take(sp), model._pb_col.take(s)))
+        self.b = np.concatenate((model._sp[1].take(sp), n_pts + k))
+        self.rk = np.concatenate((np.zeros(n_sp, dtype=int), 1 + k))
+        self.h = np.concatenate((np.zeros((n_sp, 3)), model._pb_h.take(k, axis=0)))
+        self.r = np.concatenate((model._sp_r.take(sp), model._pb_r.take(s)))
+        bp = model._sp_bp.take(sp)
+        seg = model._pb_seg_of.take(s)
+        key = np.concatenate((bp, model._pb_group_base + k * model._pb_nseg + seg))
+        change = key[1:] != key[:-1]
+        self.group = np.concatenate(([0], np.cumsum(change)))
+        self.starts = np.concatenate(([0], 1 + np.flatnonzero(change)))
+        if len(key) == 0:
+            self.group = self.starts = np.zeros(0, dtype=int)
+        groups_sp = int(np.searchsorted(self.starts, n_sp))  # sphere groups come first
+        bp_g = bp.take(self.starts[:groups_sp])
+        i_pb = self.starts[groups_sp:] - n_sp
+        k_g, s_g = k.take(i_pb), s.take(i_pb)
+        self.att = np.concatenate(
+            (model._bp_att.take(bp_g, axis=0), model._pb_att_pair[k_g, s_g].reshape(-1, 2))
+        )
+        self.group_info = (bp_g, k_g, seg.take(i_pb))
+        self.labels = None
+
+
+class DistanceConstraintTracker:
+    """:meth:`WorkcellCollisionModel.distance_constraints` for a control loop: the same
+    rows, tick after tick, from a cache of candidate pairs.
+
+    Most of the cost of one call of ``distance_constraints`` is finding the pairs below
+    the influence distance among the ~5,000 sphere pairs and ~1,000 point-box pairs of
+    the workcell. The tracker finds, at a *refresh*, every pair whose signed distance is
+    below ``influence_distance + cache_margin`` (the candidates) and, at each call,
+    evaluates only those. It refreshes when the candidates may no longer contain every
+    pair below the influence distance, which it decides exactly, without assumptions on
+    the motion:
+
+    - each sphere-sphere or point-box signed distance is 1-Lipschitz in each point and,
+      for the board, in the board's pose in the Hausdorff sense: if the two sides moved
+      by at most D_A and D_B since the refresh, the distance changed by at most
+      D_A + D_B;
+    - D of an arm is the largest displacement of its sphere centres since the refresh
+      (computed: the centres are needed anyway); D of the board is
+      ``|t - t0| + ||R - R0||_2 r_B``, with ``||R - R0||_2 = ||R - R0||_F / sqrt(2)`` for
+      rotations and r_B the board's half diagonal (every board point is within r_B of
+      its centre); static boxes do not move;
+    - the candidates stay sufficient while ``D_left + D_right``, ``2 D_arm`` (self
+      collision) and ``D_arm + D_board`` are at most ``cache_margin``: a pair that was not
+      a candidate was at least ``influence + margin`` apart and is still at least
+      ``influence`` apart, so it cannot give a row.
+
+    A change of the holders, the finger openings, or the presence of the board also
+    refreshes. The rows are therefore those of ``distance_constraints`` (same distances;
+    among exactly equal distances the same witness), at any speed of the arms; the
+    refresh rate adapts to it (about every ``cache_margin / (2 v dt)`` ticks for points
+    moving at v).
+
+    Args:
+        model: the workcell.
+        num_constraints: rows per call (the smallest, padded as in distance_constraints).
+        influence_distance: rows below this signed distance [m].
+        cache_margin: how much further than the influence distance the candidates reach
+            [m]; larger: fewer refreshes, more candidates per call.
+
+    Attributes:
+        frames: body frames (2, 12, 4, 4) of both arms at the last call (world frame).
+        calls, refreshes: counts of calls and of refreshes.
+    """
+
+    def __init__(
+        self,
+        model: WorkcellCollisionModel,
+        num_constraints: int,
+        *,
+        influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
+        cache_margin: float = DEFAULT_CACHE_MARGIN,
+    ):
+        if int(num_constraints) != num_constraints or num_constraints < 0:
+            raise ValueError(f"num_constraints must be an integer >= 0, got {num_constraints}")
+        if not influence_distance > 0:
+            raise ValueError(f"influence_distance must be positive, got {influence_distance}")
+        if not cache_margin >= 0:
+            raise ValueError(f"cache_margin must be >= 0, got {cache_margin}")
+        self.model = model
+        self.num_constraints = int(num_constraints)
+        self.influence_distance = float(influence_distance)
+        self.cache_margin = float(cache_margin)
+        self.frames: np.ndarray | None = None
+        self.calls = 0
+        self.refreshes = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets the candidates: the next call refreshes."""
+        self._cand = None
+        self._key = None
+        self._P0 = None
+        self._X_WB0 = None
+
+    def __call__(
+        self, q_left, q_right, X_WB=None, held_by=(), finger_openings=None, *, return_labels=False
+    ):
+        """Rows for one configuration; arguments and results as
+        :meth:`WorkcellCollisionModel.distance_constraints` with this tracker's
+        ``num_constraints`` and ``influence_distance``."""
+        m = self.model
+        q = m._tick_q(q_left, q_right)
+        X_WB = m._tick_board(X_WB)
+        w = m._tick_openings(finger_openings)
+        held = m._held(held_by)
+        X, P = m._tick_frames_points(q, w)
+        self.frames = X
+        self.calls += 1
+        S = P.take(m._sph_ids, axis=1)
+        key = (held, X_WB is None, float(w[0]), float(w[1]))
+        if self._cand is None or key != self._key or not self._still_valid(S, X_WB):
+            self._cand = m._tick_candidates(
+                P, X_WB, held, self.influence_distance + self.cache_margin
+            )
+            self._key = key
+            self._P0 = S
+            self._X_WB0 = None if X_WB is None else X_WB.copy()
+            self.refreshes += 1
+        return m._tick_assemble(
+            X, P, X_WB, held, self._cand, self.influence_distance, self.num_constraints,
+            return_labels,
+        )  # fmt: skip
+
+    def _still_valid(self, S: np.ndarray, X_WB) -> bool:
+        """Whether the candidates still contain every pair below the influence distance:
+        the displacement bounds of the class docstring against the margin."""
+        V = S - self._P0
+        D = np.sqrt(np.einsum("kp,kp->p", V, V).reshape(2, NUM_SPHERES).max(axis=1))
+        D_left, D_right = float(D[0]), float(D[1])
+        D_arm = max(D_left, D_right)
+        worst = 2.0 * D_arm if self.model.self_collision else D_left + D_right
+        if X_WB is not None:
+            dX = X_WB[:3] - self._X_WB0[:3]
+            dR, dt = dX[:, :3].reshape(-1), dX[:, 3]
+            D_board = math.sqrt(dt @ dt) + math.sqrt(0.5 * (dR @ dR)) * self.model._board_radius
+            worst = max(worst, D_arm + D_board)
+        return worst <= self.cache_margin

@@ -1,0 +1,241 @@
+"""The local QP controller of both arms as a Drake System (paper Sec. III-E)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, EventStatus, LeafSystem
+
+from ..core.collision import WorkcellCollisionModel
+from ..core.panda import NUM_JOINTS
+from ..core.qp import BimanualQP, QPParams
+
+ARMS = ("left", "right")
+BOARD_STATE_SIZE = 13  # [quaternion wxyz, p_WB, w_WB, v_WB] of a free body
+
+
+def pose_from_vector(x: np.ndarray) -> np.ndarray | None:
+    """X (4, 4) from [p (3), quaternion wxyz (4)] (normalised), None if the quaternion is
+    zero or an entry is not finite."""
+    x = np.asarray(x, dtype=float)
+    p, quat = x[:3], x[3:7]
+    n = float(np.sqrt(quat @ quat))
+    if not (np.isfinite(x).all() and n > 1e-12):
+        return None
+    w, qx, qy, qz = quat / n
+    X = np.eye(4)
+    X[:3, :3] = [
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
+        [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)],
+        [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)],
+    ]
+    X[:3, 3] = p
+    return X
+
+
+class QPController(LeafSystem):
+    """Joint position and velocity commands of both arms from one QP per tick.
+
+    .. pydrake_system::
+
+        name: QPController
+        input_ports:
+        - left.state
+        - left.pose_desired
+        - left.twist_desired
+        - left.tube
+        - right.state
+        - right.pose_desired
+        - right.twist_desired
+        - right.tube
+        - grasp_state
+        - board_state
+        output_ports:
+        - left.position_commanded
+        - left.velocity_commanded
+        - right.position_commanded
+        - right.velocity_commanded
+        - qp_status
+
+    Every ``period_s`` the system solves :class:`bimanual.core.qp.BimanualQP` at the
+    commanded configuration q_cmd (the integrated command, as a differential-IK
+    controller does; the arms' controllers track it) and integrates
+    ``q_cmd <- q_cmd + qdot period_s``. A tick that fails (the QP or its check) holds:
+    q_cmd stays, qdot = 0, and ``(t, reason)`` is appended to :meth:`failures`.
+
+    Ports (world frame W; TCP = ``panda_hand_tcp``):
+        {arm}.state: (14,) [q (7) [rad], v (7) [rad/s]], the station's
+            ``{arm}.state_estimated``. Used once: at initialisation q_cmd starts from q,
+            unless :meth:`SetInitialPositions` set it.
+        {arm}.pose_desired: (7,) [p_W (3) [m], quaternion wxyz (4)] desired TCP pose.
+        {arm}.twist_desired: (6,) [omega_W [rad/s], v_W [m/s]] feed-forward TCP twist.
+        {arm}.tube: (2,) [rotation radius [rad], position radius [m]].
+        grasp_state: (2,) [left holds the board, right holds] (> 0.5: holds).
+        board_state: (13,) the board's free-body state [quaternion wxyz, p_W [m],
+            w_W, v_W], the station's ``board.state``.
+        {arm}.position_commanded: (7,) q_cmd [rad].
+        {arm}.velocity_commanded: (7,) the last tick's qdot [rad/s].
+        qp_status: (3,) [last tick solved (1) or held (0), number of failed ticks, the
+            objective of the last solved tick (0 before the first)].
+
+    Discrete state: q_cmd (14), the last qdot (14), the status (3), whether q_cmd was set
+    (1), and the latched relative TCP pose of the cooperative constraint (13: a flag and
+    the 3 x 4 top of the pose).
+
+    Args:
+        collision_model: the workcell (base poses, collision rows, obstacles).
+        params: the QP's parameters; their ``dt`` is replaced by ``period_s``.
+        period_s: control period [s].
+    """
+
+    def __init__(
+        self,
+        collision_model: WorkcellCollisionModel,
+        params: QPParams | None = None,
+        period_s: float = 0.01,
+    ):
+        super().__init__()
+        if not period_s > 0:
+            raise ValueError(f"period_s must be positive, got {period_s}")
+        params = QPParams() if params is None else params
+        if params.dt != period_s:
+            params = replace(params, dt=float(period_s))
+        self._qp = BimanualQP(params, collision_model)
+        self._period_s = float(period_s)
+        self._failures: list[tuple[float, str]] = []
+
+        self._state_ports, self._pose_ports, self._twist_ports, self._tube_ports = {}, {}, {}, {}
+        for arm in ARMS:
+            self._state_ports[arm] = self.DeclareVectorInputPort(f"{arm}.state", 2 * NUM_JOINTS)
+            self._pose_ports[arm] = self.DeclareVectorInputPort(f"{arm}.pose_desired", 7)
+            self._twist_ports[arm] = self.DeclareVectorInputPort(f"{arm}.twist_desired", 6)
+            self._tube_ports[arm] = self.DeclareVectorInputPort(f"{arm}.tube", 2)
+        self._grasp_port = self.DeclareVectorInputPort("grasp_state", 2)
+        self._board_port = self.DeclareVectorInputPort("board_state", BOARD_STATE_SIZE)
+
+        self._q_index = self.DeclareDiscreteState(2 * NUM_JOINTS)
+        self._qdot_index = self.DeclareDiscreteState(2 * NUM_JOINTS)
+        self._status_index = self.DeclareDiscreteState(3)
+        self._seeded_index = self.DeclareDiscreteState(1)
+        self._latch_index = self.DeclareDiscreteState(13)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._DoTick)
+        self.DeclareInitializationDiscreteUpdateEvent(self._DoInitialize)
+
+        for a, arm in enumerate(ARMS):
+            cols = slice(NUM_JOINTS * a, NUM_JOINTS * (a + 1))
+            self.DeclareVectorOutputPort(
+                f"{arm}.position_commanded",
+                NUM_JOINTS,
+                lambda context, out, c=cols: out.SetFromVector(
+                    context.get_discrete_state(self._q_index).value()[c]
+                ),
+                prerequisites_of_calc={self.discrete_state_ticket(self._q_index)},
+            )
+            self.DeclareVectorOutputPort(
+                f"{arm}.velocity_commanded",
+                NUM_JOINTS,
+                lambda context, out, c=cols: out.SetFromVector(
+                    context.get_discrete_state(self._qdot_index).value()[c]
+                ),
+                prerequisites_of_calc={self.discrete_state_ticket(self._qdot_index)},
+            )
+        self.DeclareVectorOutputPort(
+            "qp_status",
+            3,
+            self._CalcStatus,
+            prerequisites_of_calc={self.discrete_state_ticket(self._status_index)},
+        )
+
+    # Accessors --------------------------------------------------------------------------
+
+    def qp(self) -> BimanualQP:
+        return self._qp
+
+    def period_s(self) -> float:
+        return self._period_s
+
+    def failures(self) -> list[tuple[float, str]]:
+        """(t [s], reason) of every failed tick since the last initialisation."""
+        return list(self._failures)
+
+    def SetInitialPositions(self, context: Context, q_left, q_right) -> None:
+        """Sets q_cmd in this system's context (the initialisation then keeps it) and the
+        last qdot to zero."""
+        q = np.concatenate((np.asarray(q_left, float), np.asarray(q_right, float)))
+        if q.shape != (2 * NUM_JOINTS,) or not np.isfinite(q).all():
+            raise ValueError("q_left and q_right must be 7 finite joint positions each")
+        context.get_mutable_discrete_state(self._q_index).SetFromVector(q)
+        context.get_mutable_discrete_state(self._qdot_index).SetZero()
+        context.get_mutable_discrete_state(self._seeded_index).SetAtIndex(0, 1.0)
+
+    # Events -----------------------------------------------------------------------------
+
+    def _DoInitialize(self, context: Context, state: DiscreteValues) -> EventStatus:
+        self._failures.clear()
+        self._qp.reset()
+        state.get_mutable_vector(self._latch_index).SetZero()
+        state.get_mutable_vector(self._status_index).SetZero()
+        if context.get_discrete_state(self._seeded_index).GetAtIndex(0) < 0.5:
+            q = np.concatenate([self._state_ports[a].Eval(context)[:NUM_JOINTS] for a in ARMS])
+            state.get_mutable_vector(self._q_index).SetFromVector(q)
+            state.get_mutable_vector(self._qdot_index).SetZero()
+            state.get_mutable_vector(self._seeded_index).SetAtIndex(0, 1.0)
+        return EventStatus.Succeeded()
+
+    def _DoTick(self, context: Context, state: DiscreteValues) -> EventStatus:
+        t = context.get_time()
+        q = context.get_discrete_state(self._q_index).CopyToVector()
+        qdot_prev = context.get_discrete_state(self._qdot_index).CopyToVector()
+        status = context.get_discrete_state(self._status_index).CopyToVector()
+        latch = context.get_discrete_state(self._latch_index).CopyToVector()
+        X_des, V_des, tube = {}, {}, {}
+        reason = ""
+        for arm in ARMS:
+            X_des[arm] = pose_from_vector(self._pose_ports[arm].Eval(context))
+            if X_des[arm] is None:
+                reason = f"{arm}.pose_desired is not a pose"
+            V_des[arm] = self._twist_ports[arm].Eval(context)
+            tube[arm] = self._tube_ports[arm].Eval(context)
+        grasp = self._grasp_port.Eval(context)
+        held = tuple(arm for arm, g in zip(ARMS, grasp, strict=True) if g > 0.5)
+        board = self._board_port.Eval(context)
+        X_WB = pose_from_vector(np.concatenate((board[4:7], board[:4])))
+        if X_WB is None:
+            reason = reason or "board_state holds no pose"
+        if reason:
+            result = None
+        else:
+            X_LR = None
+            if latch[0] > 0.5:
+                X_LR = np.eye(4)
+                X_LR[:3] = latch[1:].reshape(3, 4)
+            self._qp.X_TcpLTcpR = X_LR
+            result = self._qp.solve(
+                q[:NUM_JOINTS], q[NUM_JOINTS:], qdot_prev, X_des, V_des, tube, held, X_WB
+            )
+            reason = result.reason
+        if result is not None and result.ok:
+            qdot = result.qdot
+            q = q + qdot * self._period_s
+            status[:] = (1.0, status[1], result.objective)
+            X_LR = self._qp.X_TcpLTcpR
+            latch[:] = 0.0
+            if X_LR is not None:
+                latch[0] = 1.0
+                latch[1:] = X_LR[:3].reshape(-1)
+        else:
+            qdot = np.zeros(2 * NUM_JOINTS)
+            status[0] = 0.0
+            status[1] += 1.0
+            self._failures.append((t, reason))
+        state.get_mutable_vector(self._q_index).SetFromVector(q)
+        state.get_mutable_vector(self._qdot_index).SetFromVector(qdot)
+        state.get_mutable_vector(self._status_index).SetFromVector(status)
+        state.get_mutable_vector(self._latch_index).SetFromVector(latch)
+        return EventStatus.Succeeded()
+
+    # Outputs ----------------------------------------------------------------------------
+
+    def _CalcStatus(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._status_index).value())
