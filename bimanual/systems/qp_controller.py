@@ -74,6 +74,8 @@ class QPController(LeafSystem):
         grasp_state: (2,) [left holds the board, right holds] (> 0.5: holds).
         board_state: (13,) the board's free-body state [quaternion wxyz, p_W [m],
             w_W, v_W], the station's ``board.state``.
+        finger_openings: (2,) [left, right] finger openings [m] of the collision model,
+            optional (unconnected: the board's thickness for both hands).
         {arm}.position_commanded: (7,) q_cmd [rad].
         {arm}.velocity_commanded: (7,) the last tick's qdot [rad/s].
         qp_status: (3,) [last tick solved (1) or held (0), number of failed ticks, the
@@ -113,6 +115,7 @@ class QPController(LeafSystem):
             self._tube_ports[arm] = self.DeclareVectorInputPort(f"{arm}.tube", 2)
         self._grasp_port = self.DeclareVectorInputPort("grasp_state", 2)
         self._board_port = self.DeclareVectorInputPort("board_state", BOARD_STATE_SIZE)
+        self._fingers_port = self.DeclareVectorInputPort("finger_openings", 2)
 
         self._q_index = self.DeclareDiscreteState(2 * NUM_JOINTS)
         self._qdot_index = self.DeclareDiscreteState(2 * NUM_JOINTS)
@@ -211,8 +214,20 @@ class QPController(LeafSystem):
                 X_LR = np.eye(4)
                 X_LR[:3] = latch[1:].reshape(3, 4)
             self._qp.X_TcpLTcpR = X_LR
+            fingers = None
+            if self._fingers_port.HasValue(context):
+                w = self._fingers_port.Eval(context)
+                fingers = (float(w[0]), float(w[1]))
             result = self._qp.solve(
-                q[:NUM_JOINTS], q[NUM_JOINTS:], qdot_prev, X_des, V_des, tube, held, X_WB
+                q[:NUM_JOINTS],
+                q[NUM_JOINTS:],
+                qdot_prev,
+                X_des,
+                V_des,
+                tube,
+                held,
+                X_WB,
+                finger_openings=fingers,
             )
             reason = result.reason
         if result is not None and result.ok:

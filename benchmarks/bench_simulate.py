@@ -1,0 +1,132 @@
+"""Real-time rate of a plan's simulation (bimanual.simulate.SimulatePlan).
+
+The plan: ``--plan plan.json``, or by default the hand-built two-arm hold
+(:func:`bimanual.simulate.hold_plan`): a 2 s two-arm carry (0.05 m up, 0.03 m sideways)
+and one 4 s drilling (7.3 s simulated). Reported, each the best of ``repeats`` runs
+(simulated seconds per wall-clock second of the simulation loop, building excluded):
+
+1. the full simulation (QP controller at 100 Hz, hold feed-forward, force sequencer,
+   logger at 100 Hz);
+2. the same Diagram with the controller replaced by one that holds the initial joint
+   positions (no QP): the cost of everything but the QP;
+3. the station alone holding the board for as long (:func:`bimanual.hold.SimulateHold`),
+   the physics' own rate;
+4. (1) with the plant's time step at 2 ms instead of the scenario's 1 ms.
+
+Run: ``python benchmarks/bench_simulate.py [--plan plan.json] [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+if importlib.util.find_spec("bimanual") is None:  # run from a source checkout
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _common import machine_info  # noqa: E402
+from pydrake.systems.framework import LeafSystem  # noqa: E402
+
+from bimanual.core.plan import Plan  # noqa: E402
+from bimanual.core.tasks import BoardSpec, Operation, Task  # noqa: E402
+from bimanual.hold import SimulateHold  # noqa: E402
+from bimanual.scenario import load_scenario  # noqa: E402
+from bimanual.simulate import SimulatePlan, hold_plan  # noqa: E402
+
+
+def default_plan(scenario) -> Plan:
+    drill = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0, 0, -1.0], 4.0)
+    task = Task(BoardSpec(), None, (drill,))
+    X_WB1 = scenario.board.initial_pose().GetAsMatrix4().copy()
+    X_WB1[:3, 3] += [0.0, 0.03, 0.05]
+    return hold_plan(scenario, task, carry_to=X_WB1, carry_s=2.0)
+
+
+class _HoldStill(LeafSystem):
+    """The controller's ports, commanding the initial joint positions (no QP)."""
+
+    def __init__(self):
+        super().__init__()
+        for arm in ("left", "right"):
+            for name, size in (
+                ("state", 14),
+                ("pose_desired", 7),
+                ("twist_desired", 6),
+                ("tube", 2),
+            ):
+                self.DeclareVectorInputPort(f"{arm}.{name}", size)
+        self.DeclareVectorInputPort("grasp_state", 2)
+        self.DeclareVectorInputPort("board_state", 13)
+        self._q = self.DeclareDiscreteState(14)
+        for i, arm in enumerate(("left", "right")):
+            self.DeclareVectorOutputPort(
+                f"{arm}.position_commanded",
+                7,
+                lambda c, o, i=i: o.SetFromVector(
+                    c.get_discrete_state(self._q).value()[7 * i : 7 * i + 7]
+                ),
+                prerequisites_of_calc={self.xd_ticket()},
+            )
+            self.DeclareVectorOutputPort(
+                f"{arm}.velocity_commanded",
+                7,
+                lambda c, o: o.SetFromVector(np.zeros(7)),
+                prerequisites_of_calc={self.nothing_ticket()},
+            )
+
+    def SetInitialPositions(self, context, q_left, q_right):
+        context.get_mutable_discrete_state(self._q).SetFromVector(np.r_[q_left, q_right])
+
+
+def _rate(plan, scenario, repeats: int, **kw) -> tuple[float, dict]:
+    best, metrics = 0.0, {}
+    for _ in range(repeats):
+        r = SimulatePlan(plan, scenario, progress=False, **kw)
+        if r.realtime_rate > best:
+            best, metrics = r.realtime_rate, r.metrics
+    return best, metrics
+
+
+def main(plan_path: str | None = None, repeats: int = 3) -> dict:
+    scenario = load_scenario()
+    plan = Plan.load(plan_path) if plan_path else default_plan(scenario)
+    print(machine_info())
+    full, metrics = _rate(plan, scenario, repeats)
+    sim_s = metrics["sim_time_s"]
+    print(
+        f"plan: {plan_path or 'hand-built hold, carry + drilling'}, {len(plan.segments)} "
+        f"segments, {sim_s:.1f} s simulated (success {metrics['success']})"
+    )
+    still, _ = _rate(plan, scenario, repeats, make_controller=lambda model, options: _HoldStill())
+    station = max(SimulateHold(scenario, duration_s=sim_s).realtime_rate for _ in range(repeats))
+    plant_config = copy.copy(scenario.plant_config)
+    plant_config.time_step = 0.002
+    fast_scenario = dataclasses.replace(scenario, plant_config=plant_config)
+    fast, fast_metrics = _rate(plan, fast_scenario, repeats)
+    rows = [
+        ("full simulation (QP at 100 Hz)", full),
+        ("without the QP (arms held still)", still),
+        ("station alone, two-arm hold", station),
+        ("full simulation, 2 ms plant step", fast),
+    ]
+    for name, rate in rows:
+        print(f"  {name:<36}{rate:6.2f}x real time (best of {repeats})")
+    print(
+        f"  board deviation 1 ms / 2 ms step: {1e3 * metrics['max_board_deviation_m']:.3f} / "
+        f"{1e3 * fast_metrics['max_board_deviation_m']:.3f} mm"
+    )
+    return {"full": full, "without_qp": still, "station": station, "full_2ms": fast}
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--plan", default=None, help="plan JSON (default: the hand-built plan)")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    main(args.plan, args.repeats)

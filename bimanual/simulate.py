@@ -1,0 +1,641 @@
+"""Simulating a plan: one Drake Diagram whose layers are LeafSystems, metrics, replays.
+
+:func:`MakeSimulationDiagram` wires, around the station
+(:func:`bimanual.station.MakeBimanualStation`, with welds declared for exactly the grasps
+the plan uses):
+
+- :class:`~bimanual.systems.grasp_planner.GraspPlanner`: the plan's timeline (segment,
+  grasp state, finger commands, hold wrenches);
+- :class:`~bimanual.systems.promp_source.ProMPTrajectorySource`: the global stage,
+  desired TCP poses, twists and tubes of both arms;
+- :class:`~bimanual.systems.qp_controller.QPController`: the local stage, joint position
+  and velocity commands of both arms at 100 Hz;
+- :class:`~bimanual.systems.hold_feedforward.HoldFeedforward`: J^T w of the hold wrenches
+  into the arms' feed-forward torques;
+- :class:`~bimanual.systems.force_sequencer.ForceSequencer`: the task's operations on the
+  board, in the timeline's windows;
+- :class:`~bimanual.systems.metrics_logger.MetricsLogger` and a ``VectorLogSink``
+  (``log_period_s``, 100 Hz by default): the log the metrics come from.
+
+:func:`SimulatePlan` runs it: the welds switch between ``AdvanceTo`` calls at the
+timeline's weld events (:attr:`~bimanual.systems.grasp_planner.PlanTimeline.weld_events`;
+a grasp whose hand is not at its grasp pose within ``grasp_tolerance_m`` and
+``grasp_tolerance_rad`` stops the simulation, with the reason in the metrics),
+the log becomes arrays, :func:`bimanual.core.metrics.compute_metrics` the metrics, and
+optionally a Meshcat recording, its HTML replay and the log file (``.npz``) are written
+(atomically).
+
+The simulated board is the task's (size and mass from ``plan.task.board``), placed at
+the plan's initial board pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import VectorLogSink, ZeroOrderHold
+
+from .core import kinematics, metrics, panda
+from .core.collision import WorkcellCollisionModel
+from .core.grasps import Grasp, GripperModel, edge_grasp
+from .core.plan import ARMS, ArmGrasp, Certificate, Configuration, Plan, PlanError, Segment
+from .core.stability import check_stability
+from .core.tasks import Task
+from .io import atomic_write, atomic_write_text
+from .scenario import Scenario, load_scenario
+from .station import BimanualStation, MakeBimanualStation
+from .systems.force_sequencer import ForceSequencer
+from .systems.grasp_planner import OPEN_OPENING_M, GraspPlanner, PlanTimeline, TimelineOptions
+from .systems.hold_feedforward import HoldFeedforward
+from .systems.metrics_logger import ROW_SIZE, MetricsLogger
+from .systems.promp_source import MakeProMPTrajectorySource, PathOptions, ProMPTrajectorySource
+
+LOG_FORMAT = "bimanual-simulation-log"
+LOG_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """How a plan is simulated.
+
+    Attributes:
+        timeline: durations the timeline adds (:class:`TimelineOptions`).
+        paths: the global paths (:class:`PathOptions`).
+        control_period_s: period of the QP controller and the hold feed-forward [s].
+        log_period_s: period of the log [s].
+        feedforward: add the hold wrenches' joint torques (else the PID alone holds).
+        qp_params: the QP controller's parameters (None: its defaults).
+        progress_step_s: simulated time between progress bar updates [s].
+        force_sample_period_s: sample the operation forces with a zero-order hold of
+            this period [s] (None: evaluate them at every plant step).
+        grasp_tolerance_m, grasp_tolerance_rad: a weld switches on only if the hand's TCP
+            is this close to its grasp on the board [m, rad]; otherwise the simulation
+            stops there (a weld would snap the hand and the board together).
+    """
+
+    timeline: TimelineOptions = field(default_factory=TimelineOptions)
+    paths: PathOptions = field(default_factory=PathOptions)
+    control_period_s: float = 0.01
+    log_period_s: float = 0.01
+    feedforward: bool = True
+    qp_params: object | None = None
+    progress_step_s: float = 0.1
+    force_sample_period_s: float | None = 0.005
+    grasp_tolerance_m: float = 0.005
+    grasp_tolerance_rad: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("control_period_s", "log_period_s", "progress_step_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"SimulationOptions.{name} must be positive")
+
+
+@dataclass
+class SimulationDiagram:
+    """A built simulation and its parts (:func:`MakeSimulationDiagram`).
+
+    Attributes:
+        diagram: the root Diagram.
+        station, grasp_planner, promp_source, controller, feedforward, force_sequencer,
+            logger, log_sink: its systems (force_sequencer None when the plan performs no
+            operation).
+        plan, scenario, timeline: what it simulates (scenario with the task's board).
+        arm_instances: per plan arm ("left", "right"), the station's model instance name.
+        station_grasps: per model instance name, the grasps whose welds are declared.
+    """
+
+    diagram: Diagram
+    station: BimanualStation
+    grasp_planner: GraspPlanner
+    promp_source: ProMPTrajectorySource
+    controller: LeafSystem
+    feedforward: HoldFeedforward
+    force_sequencer: ForceSequencer | None
+    logger: MetricsLogger
+    log_sink: VectorLogSink
+    plan: Plan
+    scenario: Scenario
+    timeline: PlanTimeline
+    arm_instances: dict[str, str]
+    station_grasps: dict[str, list[Grasp]]
+
+
+@dataclass
+class SimulationResult:
+    """What :func:`SimulatePlan` measured.
+
+    Attributes:
+        metrics: :func:`bimanual.core.metrics.compute_metrics` of the log.
+        log: the log arrays (the ``.npz``'s contents).
+        wall_time_s: wall-clock time of the simulation loop [s].
+        realtime_rate: simulated seconds per wall-clock second.
+        sim_time_s: simulated time [s].
+        qp_failures: the controller's failed ticks, (t [s], reason).
+    """
+
+    metrics: dict
+    log: dict[str, np.ndarray]
+    wall_time_s: float
+    realtime_rate: float
+    sim_time_s: float
+    qp_failures: list = field(default_factory=list)
+
+
+# Building -----------------------------------------------------------------------------
+
+
+def ScenarioForPlan(plan: Plan, scenario: Scenario | None = None) -> Scenario:
+    """The scenario a plan runs in, with the task's board (size, mass) at its initial pose.
+
+    Args:
+        plan: the plan.
+        scenario: the workcell (None: the plan's, ``plan.scenario`` file and name).
+    """
+    if scenario is None:
+        scenario = load_scenario(plan.scenario.get("file"), plan.scenario.get("name", "Default"))
+    board = dataclasses.replace(
+        scenario.board,
+        size_m=[float(v) for v in plan.task.board.size_m],
+        mass_kg=float(plan.task.board.mass_kg),
+    )
+    return dataclasses.replace(scenario, board=board)
+
+
+def PlanGrasps(plan: Plan) -> dict[str, list[Grasp]]:
+    """Per plan arm, the distinct grasps the plan uses, in order of first use.
+
+    Raises:
+        PlanError: one grasp id appears with two different X_BG.
+    """
+    out: dict[str, dict[str, Grasp]] = {a: {} for a in ARMS}
+    for k, config in enumerate([plan.initial, *plan.segments]):
+        for arm in ARMS:
+            g = config.grasp[arm]
+            if g is None:
+                continue
+            known = out[arm].get(g.id)
+            if known is None:
+                out[arm][g.id] = Grasp(id=g.id, X_BG=np.asarray(g.X_BG, dtype=float))
+            elif not np.allclose(known.X_BG, g.X_BG, atol=1e-9):
+                raise PlanError(f"configuration {k}: grasp {g.id!r} of {arm} has another X_BG")
+    return {a: list(v.values()) for a, v in out.items()}
+
+
+def _check_workcell(plan: Plan, station: BimanualStation, arm_instances: Mapping[str, str]):
+    for arm in ARMS:
+        X = station.X_WBase(arm_instances[arm]).GetAsMatrix4()
+        if not np.allclose(X, plan.X_WBase[arm], atol=1e-6):
+            raise PlanError(
+                f"the plan's base pose of the {arm} arm differs from the scenario's "
+                f"({plan.X_WBase[arm][:3, 3].tolist()} vs {X[:3, 3].tolist()} m): "
+                "the plan was made for another workcell"
+            )
+
+
+def _default_controller(collision_model, options: SimulationOptions):
+    try:
+        from .systems.qp_controller import QPController
+    except ImportError as e:
+        raise PlanError(f"the QP controller is not available: {e}") from None
+    return QPController(collision_model, options.qp_params, period_s=options.control_period_s)
+
+
+def MakeSimulationDiagram(
+    plan: Plan,
+    scenario: Scenario | None = None,
+    meshcat: Meshcat | None = None,
+    options: SimulationOptions | None = None,
+    make_controller: Callable | None = None,
+) -> SimulationDiagram:
+    """Builds the Diagram that simulates ``plan`` (module docstring).
+
+    Args:
+        plan: the plan.
+        scenario: the workcell (None: the plan's); the board is the task's.
+        meshcat: visualise in this Meshcat.
+        options: simulation options.
+        make_controller: ``make_controller(collision_model, options) -> System`` with the
+            QPController's ports (default: the QPController).
+
+    Raises:
+        PlanError: the plan does not fit the workcell or its timeline is inconsistent.
+    """
+    options = options or SimulationOptions()
+    scenario = ScenarioForPlan(plan, scenario)
+    arm_instances = dict(zip(ARMS, scenario.arms, strict=True))
+    collision_model = WorkcellCollisionModel.from_scenario(scenario)
+    timeline, source = MakeProMPTrajectorySource(
+        plan, options.timeline, options.paths, collision_model=collision_model
+    )
+    grasps = PlanGrasps(plan)
+    station_grasps = {arm_instances[a]: g for a, g in grasps.items() if g}
+
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem(
+        "station", MakeBimanualStation(scenario, meshcat=meshcat, grasps=station_grasps)
+    )
+    _check_workcell(plan, station, arm_instances)
+    planner = builder.AddNamedSystem("grasp_planner", GraspPlanner(plan, timeline))
+    source = builder.AddNamedSystem("promp_source", source)
+    controller = builder.AddNamedSystem(
+        "qp_controller", (make_controller or _default_controller)(collision_model, options)
+    )
+    feedforward = builder.AddNamedSystem(
+        "hold_feedforward", HoldFeedforward(period_s=options.control_period_s)
+    )
+    logger = builder.AddNamedSystem("metrics_logger", MetricsLogger(station.plant(), arm_instances))
+    sink = builder.AddNamedSystem(
+        "log", VectorLogSink(ROW_SIZE, publish_period=options.log_period_s)
+    )
+
+    connect = builder.Connect
+    connect(planner.GetOutputPort("segment"), source.GetInputPort("segment"))
+    connect(planner.GetOutputPort("grasp_state"), controller.GetInputPort("grasp_state"))
+    connect(station.GetOutputPort("board.state"), controller.GetInputPort("board_state"))
+    for arm in ARMS:
+        inst = arm_instances[arm]
+        state = station.GetOutputPort(f"{inst}.state_estimated")
+        connect(state, controller.GetInputPort(f"{arm}.state"))
+        connect(state, feedforward.GetInputPort(f"{arm}.state"))
+        connect(state, logger.GetInputPort(f"{arm}.state"))
+        for name in ("pose_desired", "twist_desired", "tube"):
+            connect(source.GetOutputPort(f"{arm}.{name}"), controller.GetInputPort(f"{arm}.{name}"))
+        connect(
+            source.GetOutputPort(f"{arm}.pose_desired"), logger.GetInputPort(f"{arm}.pose_desired")
+        )
+        for name in ("position_commanded", "velocity_commanded"):
+            connect(
+                controller.GetOutputPort(f"{arm}.{name}"), station.GetInputPort(f"{inst}.{name}")
+            )
+        connect(
+            planner.GetOutputPort(f"{arm}.gripper_opening"),
+            station.GetInputPort(f"{inst}.gripper_position_commanded"),
+        )
+        connect(
+            planner.GetOutputPort(f"{arm}.hold_wrench"),
+            feedforward.GetInputPort(f"{arm}.hold_wrench"),
+        )
+        ff = feedforward.GetOutputPort(f"{arm}.feedforward_torque")
+        if options.feedforward:
+            connect(ff, station.GetInputPort(f"{inst}.feedforward_torque"))
+            connect(ff, logger.GetInputPort(f"{arm}.feedforward_torque"))
+        connect(
+            station.GetOutputPort(f"{inst}.torque_commanded"),
+            logger.GetInputPort(f"{arm}.torque_commanded"),
+        )
+        connect(
+            station.GetOutputPort(f"{inst}.gripper_state_measured"),
+            logger.GetInputPort(f"{arm}.gripper_state"),
+        )
+    connect(station.GetOutputPort("board.state"), logger.GetInputPort("board_state"))
+    connect(planner.GetOutputPort("segment"), logger.GetInputPort("segment"))
+    connect(planner.GetOutputPort("grasp_state"), logger.GetInputPort("grasp_state"))
+    connect(station.GetOutputPort("body_poses"), logger.GetInputPort("body_poses"))
+    connect(station.GetOutputPort("reaction_forces"), logger.GetInputPort("reaction_forces"))
+    if controller.HasInputPort("finger_openings"):
+        connect(
+            planner.GetOutputPort("finger_openings"), controller.GetInputPort("finger_openings")
+        )
+    if controller.HasOutputPort("qp_status"):
+        connect(controller.GetOutputPort("qp_status"), logger.GetInputPort("qp_status"))
+
+    sequencer = None
+    performed = timeline.performed_task()
+    if performed is not None:
+        sequencer = builder.AddNamedSystem(
+            "force_sequencer",
+            ForceSequencer(
+                performed,
+                station.board_body().index(),
+                timeline.operation_windows,
+                ramp_s=options.timeline.force_ramp_s,
+            ),
+        )
+        connect(station.GetOutputPort("board.state"), sequencer.get_board_state_input_port())
+        force = sequencer.get_applied_spatial_force_output_port()
+        if options.force_sample_period_s is not None:
+            # Sampled: the sequencer's Python output then runs at this rate, not at every
+            # plant step (the ramps become staircases of 5 ms steps).
+            model = AbstractValue.Make([ExternallyAppliedSpatialForce()])
+            model.set_value([])
+            hold = builder.AddNamedSystem(
+                "force_sample", ZeroOrderHold(options.force_sample_period_s, model)
+            )
+            connect(force, hold.get_input_port())
+            force = hold.get_output_port()
+        connect(force, station.GetInputPort("board.applied_spatial_force"))
+        connect(
+            sequencer.get_active_operation_output_port(), logger.GetInputPort("active_operation")
+        )
+    connect(logger.GetOutputPort("row"), sink.get_input_port())
+
+    diagram = builder.Build()
+    diagram.set_name("bimanual_simulation")
+    return SimulationDiagram(
+        diagram=diagram,
+        station=station,
+        grasp_planner=planner,
+        promp_source=source,
+        controller=controller,
+        feedforward=feedforward,
+        force_sequencer=sequencer,
+        logger=logger,
+        log_sink=sink,
+        plan=plan,
+        scenario=scenario,
+        timeline=timeline,
+        arm_instances=arm_instances,
+        station_grasps=station_grasps,
+    )
+
+
+def GraspError(
+    sim: SimulationDiagram, root_context, arm: str, grasp_id: str
+) -> tuple[float, float]:
+    """How far ``arm``'s TCP is from its grasp ``grasp_id`` on the board, as simulated:
+    (distance [m], rotation angle [rad])."""
+    station, plant = sim.station, sim.station.plant()
+    plant_context = plant.GetMyContextFromRoot(root_context)
+    inst = plant.GetModelInstanceByName(sim.arm_instances[arm])
+    X_WTcp = plant.GetFrameByName("panda_hand_tcp", inst).CalcPoseInWorld(plant_context)
+    grasp = next(g for g in sim.station_grasps[sim.arm_instances[arm]] if g.id == grasp_id)
+    X_WG = station.GetBoardPose(root_context) @ RigidTransform(grasp.X_BG)
+    X_err = X_WTcp.InvertAndCompose(X_WG)
+    return float(np.linalg.norm(X_err.translation())), float(X_err.rotation().ToAngleAxis().angle())
+
+
+def SetInitialConditions(sim: SimulationDiagram, root_context) -> None:
+    """Arms at the plan's initial joint positions (fingers on the board when holding,
+    else open), the board at its initial pose at rest, the initial grasps' welds on (all
+    others off), the controller's integrator at the initial positions."""
+    plan, station = sim.plan, sim.station
+    thickness = float(plan.task.board.size_m[2])
+    for arm in ARMS:
+        inst = sim.arm_instances[arm]
+        holding = plan.initial.grasp[arm] is not None
+        station.SetArmPositions(
+            root_context, inst, plan.initial.q[arm], thickness if holding else OPEN_OPENING_M
+        )
+    station.SetBoardPose(root_context, RigidTransform(plan.initial.X_WB))
+    welds = sim.timeline.welds_at(0.0)
+    station.SetActiveGrasps(
+        root_context,
+        {
+            sim.arm_instances[a]: welds[a]
+            for a in ARMS
+            if sim.station_grasps.get(sim.arm_instances[a])
+        },
+    )
+    if hasattr(sim.controller, "SetInitialPositions"):
+        sim.controller.SetInitialPositions(
+            sim.controller.GetMyMutableContextFromRoot(root_context),
+            plan.initial.q["left"],
+            plan.initial.q["right"],
+        )
+
+
+# The log --------------------------------------------------------------------------------
+
+
+def PlanLogArrays(plan: Plan, timeline: PlanTimeline) -> dict[str, np.ndarray]:
+    """The plan's numbers that :func:`bimanual.core.metrics.compute_metrics` needs."""
+    segs = timeline.segments
+    return {
+        "format": np.array(LOG_FORMAT),
+        "version": np.array(LOG_VERSION),
+        "segment_start_s": np.array([s.start_s for s in segs]),
+        "segment_end_s": np.array([s.end_s for s in segs]),
+        "segment_kind": np.array([s.kind for s in segs]),
+        "segment_X_WB": np.array([s.X_WB for s in plan.segments]),
+        "operation_ids": np.array(
+            [plan.task.operations[h].id for h in timeline.operations], dtype=str
+        ),
+        "operation_windows": timeline.operation_windows.copy(),
+        "task_operations": np.array(len(plan.task.operations)),
+        "X_WBase_left": np.asarray(plan.X_WBase["left"], dtype=float),
+        "X_WBase_right": np.asarray(plan.X_WBase["right"], dtype=float),
+        "w_min": np.asarray(plan.w_min, dtype=float),
+        "w_max": np.asarray(plan.w_max, dtype=float),
+        "tau_max": np.asarray(plan.tau_max, dtype=float),
+        "regrasps": np.array(plan.regrasps()),
+        "intermediate_configurations": np.array(plan.intermediates()),
+        "planning_time_s": np.array(float(plan.stats.get("planning_time_s", float("nan")))),
+        "execution_end_s": np.array(timeline.execution_end_s),
+        "end_s": np.array(timeline.end_s),
+    }
+
+
+def SaveLog(path: str | Path, log: Mapping[str, np.ndarray]) -> Path:
+    """Writes a log as a compressed ``.npz`` (atomically)."""
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **{k: np.asarray(v) for k, v in log.items()})
+
+    return atomic_write(path, write)
+
+
+def LoadLog(path: str | Path) -> dict[str, np.ndarray]:
+    """Reads a log written by :func:`SaveLog`."""
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+# Running --------------------------------------------------------------------------------
+
+
+def SimulatePlan(
+    plan: Plan,
+    scenario: Scenario | None = None,
+    *,
+    meshcat: Meshcat | None = None,
+    html: str | Path | None = None,
+    log_path: str | Path | None = None,
+    progress: bool = True,
+    options: SimulationOptions | None = None,
+    make_controller: Callable | None = None,
+) -> SimulationResult:
+    """Simulates ``plan`` to the end of its last segment and measures it.
+
+    Args:
+        plan: the plan.
+        scenario: the workcell (None: the plan's).
+        meshcat: record into this Meshcat; ``html`` then receives the replay.
+        html: path of a self-contained HTML replay (needs ``meshcat``).
+        log_path: write the log (``.npz``) here.
+        progress: show a progress bar over simulated time (tqdm).
+        options: simulation options.
+        make_controller: see :func:`MakeSimulationDiagram`.
+    """
+    if html is not None and meshcat is None:
+        raise ValueError("an HTML replay needs a Meshcat")
+    options = options or SimulationOptions()
+    sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller)
+    simulator = Simulator(sim.diagram)
+    context = simulator.get_mutable_context()
+    SetInitialConditions(sim, context)
+    station = sim.station
+
+    end = sim.timeline.end_s
+    stops = set(np.arange(options.progress_step_s, end, options.progress_step_s).tolist())
+    events: dict[float, list] = {}
+    for t_event, arm, grasp_id, on in sim.timeline.weld_events:
+        events.setdefault(t_event, []).append((arm, grasp_id, on))
+    stops |= set(events) | {end}
+    from tqdm import tqdm
+
+    abort = None
+    if meshcat is not None:
+        meshcat.StartRecording(set_visualizations_while_recording=False)
+    start = time.perf_counter()
+    simulator.Initialize()
+    with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress) as bar:
+        for stop in sorted(stops):
+            simulator.AdvanceTo(stop)
+            for arm, grasp_id, on in events.get(stop, []):
+                inst = sim.arm_instances[arm]
+                if on:
+                    error = GraspError(sim, context, arm, grasp_id)
+                    if (
+                        error[0] > options.grasp_tolerance_m
+                        or error[1] > options.grasp_tolerance_rad
+                    ):
+                        abort = (
+                            f"the {arm} hand missed its grasp {grasp_id} at t = {stop:.2f} s by "
+                            f"{1e3 * error[0]:.1f} mm and {error[1]:.3f} rad"
+                        )
+                        break
+                    station.SetActiveGrasps(context, {inst: grasp_id})
+                else:
+                    station.SetGraspActive(context, inst, grasp_id, False)
+            bar.update(round(stop - bar.n, 6))
+            if abort is not None:
+                break
+    wall = time.perf_counter() - start
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        if html is not None:
+            atomic_write_text(html, meshcat.StaticHtml())
+
+    sim_end = context.get_time()
+    log_data = sim.log_sink.FindLog(context)
+    log = {"t": log_data.sample_times().copy()}
+    log.update(MetricsLogger.Split(log_data.data()))
+    log.update(PlanLogArrays(plan, sim.timeline))
+    log["sim_end_s"] = np.array(sim_end)
+    log["wall_time_s"] = np.array(wall)
+    log["abort_reason"] = np.array("" if abort is None else abort)
+    result_metrics = metrics.compute_metrics(log)
+    if log_path is not None:
+        SaveLog(log_path, log)
+    failures = list(sim.controller.failures()) if hasattr(sim.controller, "failures") else []
+    return SimulationResult(
+        metrics=result_metrics,
+        log=log,
+        wall_time_s=wall,
+        realtime_rate=sim_end / wall if wall > 0 else float("nan"),
+        sim_time_s=sim_end,
+        qp_failures=failures,
+    )
+
+
+# A hand-built plan ----------------------------------------------------------------------
+
+
+def hold_plan(
+    scenario: Scenario,
+    task: Task,
+    *,
+    carry_to: np.ndarray | None = None,
+    carry_s: float = 2.0,
+) -> Plan:
+    """A plan without a planner: the default two-arm hold (:func:`bimanual.hold.
+    DefaultHoldGrasps`, joint positions from :func:`bimanual.core.kinematics.best_ik`) at
+    the scenario's board pose, optionally a two-arm carry to ``carry_to`` (4, 4) over
+    ``carry_s`` [s], then every operation of ``task`` at that pose; certificates from
+    :func:`bimanual.core.stability.check_stability`.
+
+    Raises:
+        PlanError: a grasp is out of reach.
+    """
+    size = task.board.size_m
+    grasps = {"left": edge_grasp(size, "+x", 0.0, "a"), "right": edge_grasp(size, "-x", 0.0, "b")}
+    model = WorkcellCollisionModel.from_scenario(scenario)
+    X_WBase = {a: model.X_WBase[a].copy() for a in ARMS}
+    gripper = GripperModel()
+    w_min, w_max = gripper.wrench_box()
+    mass = task.board.mass_kg
+
+    def config(X_WB: np.ndarray, q_near: dict | None = None) -> dict:
+        q = {}
+        for arm in ARMS:
+            X_BaseG = np.linalg.inv(X_WBase[arm]) @ X_WB @ grasps[arm].X_BG
+            q_arm, ok = kinematics.best_ik(X_BaseG)
+            if not ok:
+                raise PlanError(f"{arm}: grasp {grasps[arm].id} is out of reach")
+            q[arm] = q_arm
+        return q
+
+    def certificate(X_WB, q, op=None) -> Certificate:
+        result = check_stability(
+            X_WB,
+            [grasps[a] for a in ARMS],
+            [q[a] for a in ARMS],
+            [X_WBase[a] for a in ARMS],
+            mass,
+            None if op is None else op.wrench_B(),
+            gripper=gripper,
+        )
+        return Certificate(
+            None if op is None else op.id,
+            result.u,
+            {a: result.w_G[i] for i, a in enumerate(ARMS)},
+            {a: result.tau[i] for i, a in enumerate(ARMS)},
+        )
+
+    held = {a: ArmGrasp(grasps[a].id, grasps[a].X_BG) for a in ARMS}
+    X_WB0 = scenario.board.initial_pose().GetAsMatrix4()
+    q0 = config(X_WB0)
+    initial = Configuration(X_WB0, dict(held), q0, [certificate(X_WB0, q0)])
+    segments = []
+    X_WB, q = X_WB0, q0
+    if carry_to is not None:
+        X_WB = np.asarray(carry_to, dtype=float)
+        q = config(X_WB)
+        segments.append(
+            Segment(X_WB, dict(held), q, [certificate(X_WB, q)], kind="carry", duration_s=carry_s)
+        )
+    segments.append(
+        Segment(
+            X_WB,
+            dict(held),
+            q,
+            [certificate(X_WB, q, op) for op in task.operations],
+            kind="operate",
+            operations=[op.id for op in task.operations],
+            duration_s=task.total_duration_s,
+        )
+    )
+    return Plan(
+        task=task,
+        X_WBase=X_WBase,
+        w_min=w_min,
+        w_max=w_max,
+        tau_max=panda.TAU_MAX.copy(),
+        initial=initial,
+        segments=segments,
+        planner={"name": "hold", "online": False, "seed": 0, "params": {}},
+        stats={"regrasps": 0, "intermediates": 0, "planning_time_s": 0.0},
+    )

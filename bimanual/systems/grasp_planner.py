@@ -1,0 +1,573 @@
+"""A plan's timeline, and the GraspPlanner that plays its grasps, fingers and hold wrenches.
+
+Timeline
+--------
+:class:`PlanTimeline` turns a :class:`~bimanual.core.plan.Plan` into times. The segments
+run back to back from t = 0 in plan order; segment k lasts
+
+- ``operate``: the sum of its operations' durations (``Operation.duration_s`` of the
+  task). Its operations run back to back from the segment's start: these windows are the
+  :class:`~bimanual.systems.force_sequencer.ForceSequencer`'s schedule, each ramped in
+  and out over ``force_ramp_s``;
+- ``carry`` and ``reach``: the motion, the longest of the plan's estimate ``duration_s``,
+  ``min_motion_s`` and the time the path needs to keep its TCPs within
+  ``max_tcp_speed_m_s`` and ``max_tcp_rate_rad_s`` (found from the paths themselves:
+  :func:`bimanual.systems.promp_source.MakeProMPTrajectorySource`), then ``settle_s``
+  at rest at the segment's configuration;
+- ``release``: ``load_transfer_s`` during which the weld still holds and the hold
+  wrenches move the board's weight onto the arm that keeps it, then the weld switches
+  off and the fingers open for ``max(duration_s, gripper_s)``;
+- ``grasp``: the fingers close for ``max(duration_s, gripper_s)``; the weld switches on at
+  the segment's end.
+
+So the welds change only at segment boundaries and at the end of a release's load
+transfer: :attr:`PlanTimeline.weld_events`, which the simulation loop applies between
+``AdvanceTo`` calls (``BimanualStation.SetGraspActive``; Drake cannot switch a weld from
+a port). The simulation ends with the last segment; the execution time is the end of
+the last operation's window.
+
+Hold wrenches
+-------------
+Per arm, the wrench w_G = [m; f] (in its grasp frame G about the TCP) that the gripper
+should apply to the board: the plan's certificates (``Certificate.w_G``, the wrench the
+gripper applies to the board; :mod:`bimanual.core.stability`). A configuration's
+*gravity wrenches* are its gravity-alone certificate, else those of the previous
+segment when it holds the board with the same grasps at the same pose (an ``operate``
+segment carries only its operations' certificates), else the least-norm equilibrium
+split (:func:`bimanual.core.statics.min_norm_hold_wrenches`, as
+:func:`bimanual.hold.HoldFeedforwardTorques`). Over segment k the nominal wrench is
+
+- ``carry``: from the previous configuration's gravity wrenches to this one's, blended
+  with the minimum-jerk profile of the motion's time;
+- ``grasp``: unchanged from the previous segment (the arm holds only from the end);
+- ``release``: this configuration's (the released arm's is zero);
+- ``operate``: ``(1 - s) w_gravity + s w_h`` while operation h acts with ramp factor s
+  (the ForceSequencer's), w_h its certificate (or the least-norm split of gravity plus
+  the operation's wrench when the plan has none), so the wrenches always balance the
+  board's weight plus the force applied at that instant;
+- ``reach``: this configuration's.
+
+When a segment's nominal wrench at its start differs from the previous segment's at its
+end, the difference is blended out with a minimum-jerk profile over the first
+``load_transfer_s`` (at most half the segment), so the feed-forward never steps.
+:class:`~bimanual.systems.hold_feedforward.HoldFeedforward` turns the wrenches into joint
+torques J^T w.
+
+.. pydrake_system::
+
+    name: GraspPlanner
+    output_ports:
+    - grasp_state
+    - segment
+    - left.gripper_opening
+    - right.gripper_opening
+    - left.hold_wrench
+    - right.hold_wrench
+    - finger_openings
+
+Ports:
+    grasp_state: (2,) [left holds, right holds], 1 while the arm's weld is on, else 0.
+    segment: (1,) index of the active segment (the last one after the plan ends).
+    left.gripper_opening, right.gripper_opening: (1,) commanded finger opening [m]: the
+        board's thickness while the arm holds and from the start of its grasp segment,
+        open (0.08 m) while it is free, from the weld switching off in its release. Held
+        in discrete state, sampled every ``period_s`` (the other outputs are exact at any
+        time).
+    left.hold_wrench, right.hold_wrench: (6,) w_G [N m, N] (zero when the arm is free).
+    finger_openings: (2,) [left, right] the finger openings the controller's collision
+        model should assume [m]: the board's thickness while the arm's weld is on, open
+        (0.08 m) otherwise. A hand that is letting go or taking a grasp straddles the
+        board's edge by design; with its fingers taken as open it clears the board
+        (instead of penetrating it, which no joint velocity can undo in one tick).
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiscreteValues,
+    EventStatus,
+    LeafSystem,
+)
+
+from ..core import panda, statics
+from ..core.demonstrations import minimum_jerk
+from ..core.plan import ARMS, Configuration, Plan, PlanError, Segment
+from ..core.tasks import Task, schedule_lookup
+
+OPEN_OPENING_M = 2.0 * panda.FINGER_TRAVEL
+"""Finger opening of a free hand [m]."""
+
+
+@dataclass(frozen=True)
+class TimelineOptions:
+    """Durations the timeline adds to the plan's (module docstring).
+
+    Attributes:
+        min_motion_s: shortest carry or reach motion [s].
+        max_tcp_speed_m_s: largest TCP speed along a carry or reach path [m/s].
+        max_tcp_rate_rad_s: largest TCP angular speed along a carry or reach path [rad/s].
+        settle_s: rest at the end of a carry or reach [s].
+        gripper_s: shortest finger closing or opening [s].
+        load_transfer_s: load transfer before a release, and longest blend of the hold
+            wrenches at a segment's start [s].
+        force_ramp_s: ramp-in and ramp-out of each operation's force [s].
+    """
+
+    min_motion_s: float = 1.0
+    max_tcp_speed_m_s: float = 0.3
+    max_tcp_rate_rad_s: float = 1.0
+    settle_s: float = 0.3
+    gripper_s: float = 0.5
+    load_transfer_s: float = 0.3
+    force_ramp_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("min_motion_s", "settle_s", "gripper_s", "load_transfer_s", "force_ramp_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"TimelineOptions.{name} must be >= 0, got {value}")
+        for name in ("min_motion_s", "gripper_s", "max_tcp_speed_m_s", "max_tcp_rate_rad_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"TimelineOptions.{name} must be positive")
+
+
+@dataclass(frozen=True)
+class SegmentTiming:
+    """When segment ``index`` of the plan runs.
+
+    Attributes:
+        index: the segment's index in ``plan.segments``.
+        kind: its kind.
+        start_s, end_s: its window [s].
+        motion_s: length of the motion (carry, reach) from the start [s]; 0 otherwise.
+        weld_off_s: a release's weld-off time [s] (start + load transfer), else None.
+        arm: the arm that releases, reaches or grasps ("left"/"right"), else None.
+        operations: the task's indices of the operations it performs.
+        operation_windows: (n, 2) their windows [s].
+    """
+
+    index: int
+    kind: str
+    start_s: float
+    end_s: float
+    motion_s: float = 0.0
+    weld_off_s: float | None = None
+    arm: str | None = None
+    operations: tuple[int, ...] = ()
+    operation_windows: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def _changed_arm(prev: Configuration, seg: Segment, k: int) -> str | None:
+    """The arm whose grasp a release or grasp segment changes (checked), else None."""
+    changed = [a for a in ARMS if prev.grasp_ids()[ARMS.index(a)] != seg.grasp_ids()[ARMS.index(a)]]
+    if seg.kind in ("release", "grasp"):
+        want_before = seg.kind == "release"
+        ok = [a for a in changed if (prev.grasp[a] is not None) == want_before]
+        ok = [a for a in ok if (seg.grasp[a] is None) == want_before]
+        if len(changed) != 1 or len(ok) != 1:
+            raise PlanError(
+                f"segment {k} ({seg.kind}): exactly one arm must "
+                f"{'let go of' if want_before else 'take'} the board, got grasps "
+                f"{prev.grasp_ids()} -> {seg.grasp_ids()}"
+            )
+        return ok[0]
+    if changed:
+        raise PlanError(
+            f"segment {k} ({seg.kind}): grasps change {prev.grasp_ids()} -> "
+            f"{seg.grasp_ids()}; only release and grasp segments may change them"
+        )
+    if seg.kind == "reach":
+        free = [a for a in ARMS if seg.grasp[a] is None]
+        moved = [a for a in free if not np.allclose(prev.q[a], seg.q[a], atol=1e-9)]
+        if not free:
+            raise PlanError(f"segment {k} (reach): no arm is free to reach")
+        return (moved or free)[0]
+    return None
+
+
+class PlanTimeline:
+    """Segment and operation windows and weld events of a plan (module docstring).
+
+    Args:
+        plan: the plan.
+        options: the durations added.
+        motion_s: per carry or reach segment index, a lower bound of its motion time [s]
+            (the time its path needs at the speed limits).
+
+    Attributes:
+        plan: the plan.
+        options: the durations added.
+        segments: one :class:`SegmentTiming` per plan segment.
+        operations: task indices of the operations the plan performs, in order.
+        operation_windows: (n, 2) their windows [s] (the ForceSequencer's schedule).
+        weld_events: (t [s], arm, grasp id, on) in time order, from t > 0.
+        end_s: the end of the last segment [s].
+        execution_end_s: the end of the last operation's window [s] (nan: none).
+    """
+
+    def __init__(
+        self,
+        plan: Plan,
+        options: TimelineOptions | None = None,
+        motion_s: Mapping[int, float] | None = None,
+    ):
+        motion_s = dict(motion_s or {})
+        self.plan = plan
+        self.options = options = options or TimelineOptions()
+        task = plan.task
+        if not plan.segments:
+            raise PlanError("the plan has no segments")
+        t = 0.0
+        segments: list[SegmentTiming] = []
+        operations: list[int] = []
+        windows: list[tuple[float, float]] = []
+        events: list[tuple[float, str, str, bool]] = []
+        prev: Configuration = plan.initial
+        for k, seg in enumerate(plan.segments):
+            arm = _changed_arm(prev, seg, k)
+            start = t
+            motion = 0.0
+            weld_off = None
+            ops: list[int] = []
+            op_windows: list[tuple[float, float]] = []
+            if seg.kind == "operate":
+                if not seg.operations:
+                    raise PlanError(f"segment {k} (operate) lists no operations")
+                if not seg.holding():
+                    raise PlanError(f"segment {k} (operate): no arm holds the board")
+                for op_id in seg.operations:
+                    try:
+                        h = task.index(op_id)
+                    except KeyError:
+                        raise PlanError(
+                            f"segment {k}: operation {op_id!r} is not in the task"
+                        ) from None
+                    if operations and h <= operations[-1]:
+                        raise PlanError(
+                            f"segment {k}: operation {op_id!r} is out of the task's order"
+                        )
+                    d = task.operations[h].duration_s
+                    if d < 2.0 * options.force_ramp_s:
+                        raise PlanError(
+                            f"operation {op_id!r}: {d} s is too short for the force ramps "
+                            f"of {options.force_ramp_s} s"
+                        )
+                    op_windows.append((t, t + d))
+                    ops.append(h)
+                    operations.append(h)
+                    t += d
+                windows.extend(op_windows)
+            elif seg.kind in ("carry", "reach"):
+                motion = max(float(seg.duration_s), options.min_motion_s, motion_s.get(k, 0.0))
+                t += motion + options.settle_s
+            elif seg.kind == "release":
+                weld_off = t + options.load_transfer_s
+                t = weld_off + max(float(seg.duration_s), options.gripper_s)
+                events.append((weld_off, arm, prev.grasp[arm].id, False))
+            elif seg.kind == "grasp":
+                t += max(float(seg.duration_s), options.gripper_s)
+                events.append((t, arm, seg.grasp[arm].id, True))
+            if seg.kind != "operate" and seg.operations:
+                raise PlanError(f"segment {k} ({seg.kind}) lists operations")
+            segments.append(
+                SegmentTiming(
+                    index=k,
+                    kind=seg.kind,
+                    start_s=start,
+                    end_s=t,
+                    motion_s=motion,
+                    weld_off_s=weld_off,
+                    arm=arm,
+                    operations=tuple(ops),
+                    operation_windows=np.array(op_windows, dtype=float).reshape(-1, 2),
+                )
+            )
+            prev = seg
+        self.segments = tuple(segments)
+        self._starts = [s.start_s for s in segments]
+        self.operations = tuple(operations)
+        self.operation_windows = np.array(windows, dtype=float).reshape(-1, 2)
+        self.weld_events = tuple(events)
+        # The welds after each event, for welds_at.
+        on = {a: (None if g is None else g.id) for a, g in plan.initial.grasp.items()}
+        self._weld_times = [e[0] for e in events]
+        self._weld_states = [dict(on)]
+        for _, arm, grasp_id, active in events:
+            on[arm] = grasp_id if active else None
+            self._weld_states.append(dict(on))
+        self.end_s = t
+        self.execution_end_s = (
+            float(self.operation_windows[-1, 1]) if len(self.operation_windows) else float("nan")
+        )
+
+    def segment_at(self, t: float) -> int:
+        """Index of the segment active at time t [s] (the last one after the end)."""
+        return max(0, min(bisect.bisect_right(self._starts, float(t)) - 1, len(self._starts) - 1))
+
+    def performed_task(self) -> Task | None:
+        """The task restricted to the operations the plan performs (None: none)."""
+        if not self.operations:
+            return None
+        task = self.plan.task
+        ops = tuple(task.operations[h] for h in self.operations)
+        return Task(task.board, task.seed, ops, dict(task.metadata))
+
+    def welds_at(self, t: float) -> dict[str, str | None]:
+        """Per plan arm, the grasp whose weld is on at time t [s] (None: none)."""
+        return dict(self._weld_states[bisect.bisect_right(self._weld_times, float(t))])
+
+    def configuration_before(self, k: int) -> Configuration:
+        """The configuration at the start of segment k."""
+        return self.plan.initial if k == 0 else self.plan.segments[k - 1]
+
+
+# Hold wrenches -------------------------------------------------------------------------
+
+
+def least_norm_hold_wrenches(
+    config: Configuration, board_mass_kg: float, operation_wrench_W: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Per holding arm, the least-norm equilibrium wrench w_G [N m, N] in its grasp frame
+    (:func:`bimanual.core.statics.min_norm_hold_wrenches`) against gravity plus an
+    operation's wrench about the COM in the world (None: gravity alone)."""
+    arms = config.holding()
+    if not arms:
+        return {}
+    p_com = config.X_WB[:3, 3]
+    X_WG = {a: config.X_WB @ config.grasp[a].X_BG for a in arms}
+    w_ext = statics.gravity_wrench(board_mass_kg)
+    if operation_wrench_W is not None:
+        w_ext = w_ext + np.asarray(operation_wrench_W, dtype=float)
+    w_W = statics.min_norm_hold_wrenches(p_com, np.array([X_WG[a][:3, 3] for a in arms]), w_ext)
+    out = {}
+    for a, w in zip(arms, w_W, strict=True):
+        R_GW = X_WG[a][:3, :3].T
+        out[a] = np.r_[R_GW @ w[:3], R_GW @ w[3:]]
+    return out
+
+
+def _certificate_wrenches(config: Configuration, operation: str | None) -> dict | None:
+    """The holding arms' w_G of the certificate for ``operation`` (None: gravity)."""
+    for cert in config.stability:
+        if cert.operation == operation:
+            if any(cert.w_G.get(a) is None for a in config.holding()):
+                return None
+            return {a: np.asarray(cert.w_G[a], dtype=float) for a in config.holding()}
+    return None
+
+
+def _full(w: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {a: np.asarray(w.get(a, np.zeros(6)), dtype=float) for a in ARMS}
+
+
+def _same_hold(a: Configuration, b: Configuration) -> bool:
+    return a.grasp_ids() == b.grasp_ids() and np.allclose(a.X_WB, b.X_WB, atol=1e-9)
+
+
+class HoldWrenchSchedule:
+    """The hold wrench of each arm over time (module docstring), evaluable at any t."""
+
+    def __init__(self, timeline: PlanTimeline):
+        self.timeline = timeline
+        plan = timeline.plan
+        mass = plan.task.board.mass_kg
+        load = timeline.options.load_transfer_s
+
+        def gravity(config: Configuration, previous=None) -> dict[str, np.ndarray]:
+            w = _certificate_wrenches(config, None)
+            if w is None and previous is not None:
+                prev_config, prev_w = previous
+                if _same_hold(prev_config, config):
+                    return dict(prev_w)
+            if w is None:
+                w = least_norm_hold_wrenches(config, mass)
+            return _full(w)
+
+        g_prev = gravity(plan.initial)
+        end_prev = g_prev
+        prev_config: Configuration = plan.initial
+        self._start: list[dict] = []
+        self._end: list[dict] = []
+        self._offset: list[dict] = []  # previous end minus this start
+        self._transfer: list[float] = []
+        self._ops: list[list[dict]] = []
+        for timing, seg in zip(timeline.segments, plan.segments, strict=True):
+            g_here = gravity(seg, (prev_config, g_prev))
+            if seg.kind == "carry":
+                start, end = g_prev, g_here
+            elif seg.kind == "grasp":
+                start = end = end_prev
+            else:
+                start = end = g_here
+            ops = []
+            for h in timing.operations:
+                op = plan.task.operations[h]
+                w = _certificate_wrenches(seg, op.id)
+                if w is None:
+                    w = least_norm_hold_wrenches(seg, mass, op.wrench_W(seg.X_WB))
+                ops.append(_full(w))
+            offset = {a: end_prev[a] - start[a] for a in ARMS}
+            if seg.kind == "release":
+                transfer = load
+            else:
+                transfer = min(load, 0.5 * timing.duration_s)
+            if all(np.allclose(v, 0.0, atol=1e-12) for v in offset.values()):
+                transfer = 0.0
+            self._start.append(start)
+            self._end.append(end)
+            self._offset.append(offset)
+            self._transfer.append(transfer)
+            self._ops.append(ops)
+            # The gravity wrenches of this configuration seen by the next segment: for a
+            # grasp segment, the new (two-arm) configuration's.
+            g_prev = g_here
+            end_prev = end
+            prev_config = seg
+
+    def wrenches(self, t: float) -> dict[str, np.ndarray]:
+        """Per plan arm, w_G (6,) [N m, N] at time t [s]."""
+        tl = self.timeline
+        k = tl.segment_at(t)
+        timing = tl.segments[k]
+        tau = t - timing.start_s
+        if timing.kind == "carry":
+            m = float(minimum_jerk(tau / timing.motion_s))
+            w = {a: (1.0 - m) * self._start[k][a] + m * self._end[k][a] for a in ARMS}
+        else:
+            w = dict(self._end[k])
+        T = self._transfer[k]
+        if T > 0.0 and tau < T:
+            r = 1.0 - float(minimum_jerk(max(tau, 0.0) / T))
+            w = {a: w[a] + r * self._offset[k][a] for a in ARMS}
+        if timing.operations:
+            h, s = schedule_lookup(timing.operation_windows, t, tl.options.force_ramp_s)
+            if h >= 0:
+                w_op = self._ops[k][h]
+                w = {a: (1.0 - s) * w[a] + s * w_op[a] for a in ARMS}
+        return w
+
+
+# The System ----------------------------------------------------------------------------
+
+
+class GraspPlanner(LeafSystem):
+    """Plays a plan's grasp states, finger commands and hold wrenches (module docstring).
+
+    Args:
+        plan: the plan.
+        timeline: its timeline (default: ``PlanTimeline(plan)``).
+        period_s: update period of the finger commands [s].
+    """
+
+    def __init__(self, plan: Plan, timeline: PlanTimeline | None = None, period_s: float = 0.01):
+        super().__init__()
+        self._plan = plan
+        self._timeline = timeline or PlanTimeline(plan)
+        if self._timeline.plan is not plan:
+            raise ValueError("the timeline belongs to another plan")
+        self._wrenches = HoldWrenchSchedule(self._timeline)
+        self._thickness = float(plan.task.board.size_m[2])
+        time_only = {self.time_ticket()}
+        self._grasp_state_port = self.DeclareVectorOutputPort(
+            "grasp_state", 2, self.CalcGraspState, prerequisites_of_calc=time_only
+        )
+        self._segment_port = self.DeclareVectorOutputPort(
+            "segment", 1, self.CalcSegment, prerequisites_of_calc=time_only
+        )
+        # The finger commands change only at segment boundaries and weld events: held
+        # in discrete state, updated every period_s, so the station's command inputs stay
+        # cached between the plant's steps.
+        self._period_s = float(period_s)
+        if not self._period_s > 0.0:
+            raise ValueError(f"period_s must be positive, got {period_s}")
+        self._openings = self.DeclareDiscreteState(2)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period_s, 0.0, self._UpdateOpenings)
+        self.DeclareInitializationDiscreteUpdateEvent(self._UpdateOpenings)
+        for i, arm in enumerate(ARMS):
+            self.DeclareVectorOutputPort(
+                f"{arm}.gripper_opening",
+                1,
+                lambda context, output, i=i: output.SetAtIndex(
+                    0, context.get_discrete_state(self._openings).GetAtIndex(i)
+                ),
+                prerequisites_of_calc={self.discrete_state_ticket(self._openings)},
+            )
+        for arm in ARMS:
+            self.DeclareVectorOutputPort(
+                f"{arm}.hold_wrench",
+                6,
+                lambda context, output, arm=arm: self.CalcHoldWrench(context, output, arm),
+                prerequisites_of_calc=time_only,
+            )
+
+        self.DeclareVectorOutputPort(
+            "finger_openings", 2, self.CalcFingerOpenings, prerequisites_of_calc=time_only
+        )
+
+    # Accessors --------------------------------------------------------------------------
+
+    def plan(self) -> Plan:
+        return self._plan
+
+    def timeline(self) -> PlanTimeline:
+        return self._timeline
+
+    def hold_wrench_schedule(self) -> HoldWrenchSchedule:
+        return self._wrenches
+
+    def get_grasp_state_output_port(self):
+        return self._grasp_state_port
+
+    def get_segment_output_port(self):
+        return self._segment_port
+
+    # Pure functions of time -------------------------------------------------------------
+
+    def GraspState(self, t: float) -> np.ndarray:
+        """[left holds, right holds] at time t [s] (the welds' state)."""
+        on = self._timeline.welds_at(t)
+        return np.array([float(on[a] is not None) for a in ARMS])
+
+    def GripperOpening(self, t: float, arm: str) -> float:
+        """The commanded finger opening of ``arm`` at time t [s] [m]."""
+        tl = self._timeline
+        k = tl.segment_at(t)
+        timing = tl.segments[k]
+        if timing.arm == arm and timing.kind == "grasp":
+            return self._thickness
+        if timing.arm == arm and timing.kind == "release":
+            return self._thickness if t < timing.weld_off_s else OPEN_OPENING_M
+        return self._thickness if tl.welds_at(t)[arm] is not None else OPEN_OPENING_M
+
+    # Output callbacks -------------------------------------------------------------------
+
+    def CalcGraspState(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.GraspState(context.get_time()))
+
+    def CalcFingerOpenings(self, context: Context, output: BasicVector) -> None:
+        held = self.GraspState(context.get_time())
+        output.SetFromVector(np.where(held > 0.5, self._thickness, OPEN_OPENING_M))
+
+    def CalcSegment(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, float(self._timeline.segment_at(context.get_time())))
+
+    def _UpdateOpenings(self, context: Context, discrete_state: DiscreteValues) -> EventStatus:
+        t = context.get_time()
+        discrete_state.get_mutable_vector(self._openings).SetFromVector(
+            [self.GripperOpening(t, arm) for arm in ARMS]
+        )
+        return EventStatus.Succeeded()
+
+    def CalcHoldWrench(self, context: Context, output: BasicVector, arm: str) -> None:
+        output.SetFromVector(self._wrenches.wrenches(context.get_time())[arm])

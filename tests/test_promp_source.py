@@ -1,0 +1,262 @@
+"""The ProMPTrajectorySource alone: constant holds, carry and reach paths that start and
+end at the plan's poses, twists that match the poses, tubes from the covariance."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from test_grasp_planner import regrasp_plan
+
+from bimanual.core.demonstrations import HumanReachingModel, synthetic_demonstrations
+from bimanual.core.promp import ProMP
+from bimanual.systems.grasp_planner import PlanTimeline, TimelineOptions
+from bimanual.systems.promp_source import (
+    MakeProMPTrajectorySource,
+    PathOptions,
+    ProMPTrajectorySource,
+    SampledPath,
+    board_clearance,
+    board_samples,
+    carry_lift,
+    default_promp,
+    imitation_samples,
+    tcp_pose_W,
+)
+
+ARMS = ("left", "right")
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return regrasp_plan()
+
+
+@pytest.fixture(scope="module")
+def source(plan):
+    return ProMPTrajectorySource(plan, PlanTimeline(plan))
+
+
+def _eval(source, t, segment):
+    context = source.CreateDefaultContext()
+    context.SetTime(t)
+    source.get_segment_input_port().FixValue(context, [float(segment)])
+    out = {}
+    for arm in ARMS:
+        for name in ("pose_desired", "twist_desired", "tube"):
+            out[f"{arm}.{name}"] = source.GetOutputPort(f"{arm}.{name}").Eval(context).copy()
+    return out
+
+
+def _pose(X):
+    q = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
+    return X[:3, 3], q
+
+
+def _same_pose(pose7, X, tol=1e-9):
+    p, q = _pose(X)
+    assert pose7[:3] == pytest.approx(p, abs=tol)
+    assert abs(abs(pose7[3:] @ q) - 1.0) < tol  # the same rotation up to the quaternion sign
+
+
+def test_ports(source):
+    assert source.num_input_ports() == 1
+    assert source.get_input_port(0).get_name() == "segment"
+    sizes = {
+        source.get_output_port(i).get_name(): source.get_output_port(i).size()
+        for i in range(source.num_output_ports())
+    }
+    assert sizes == {
+        f"{a}.{n}": s
+        for a in ARMS
+        for n, s in (("pose_desired", 7), ("twist_desired", 6), ("tube", 2))
+    }
+
+
+def test_constant_segments_hold_the_configuration(plan, source):
+    tl = PlanTimeline(plan)
+    release, reach, grasp, operate, carry = tl.segments
+    floor = PathOptions().global_path
+    for timing in (release, grasp, operate):
+        seg = plan.segments[timing.index]
+        for t in np.linspace(timing.start_s, timing.end_s, 5):
+            out = _eval(source, t, timing.index)
+            for arm in ARMS:
+                _same_pose(out[f"{arm}.pose_desired"], tcp_pose_W(plan, seg, arm))
+                assert out[f"{arm}.twist_desired"] == pytest.approx(np.zeros(6))
+                assert out[f"{arm}.tube"] == pytest.approx(
+                    [floor.tube_floor_rad, floor.tube_floor_m]
+                )
+    # A holding arm sits on its grasp: X_WB X_BG.
+    seg = plan.segments[operate.index]
+    _same_pose(
+        _eval(source, operate.start_s, 3)["left.pose_desired"], seg.X_WB @ seg.grasp["left"].X_BG
+    )
+
+
+def test_carry_moves_both_grasps_with_the_board(plan, source):
+    tl = PlanTimeline(plan)
+    carry = tl.segments[4]
+    before, after = plan.segments[3], plan.segments[4]
+    start = _eval(source, carry.start_s, 4)
+    end = _eval(source, carry.start_s + carry.motion_s, 4)
+    rest = _eval(source, carry.end_s, 4)
+    for arm in ARMS:
+        _same_pose(start[f"{arm}.pose_desired"], before.X_WB @ before.grasp[arm].X_BG)
+        _same_pose(end[f"{arm}.pose_desired"], after.X_WB @ after.grasp[arm].X_BG)
+        _same_pose(rest[f"{arm}.pose_desired"], after.X_WB @ after.grasp[arm].X_BG)
+        assert start[f"{arm}.twist_desired"] == pytest.approx(np.zeros(6), abs=1e-9)
+        assert rest[f"{arm}.twist_desired"] == pytest.approx(np.zeros(6), abs=1e-9)
+    # Along the way the two TCPs keep their relative pose (cooperative motion).
+    left, right = source.path(4, "left"), source.path(4, "right")
+    X_LR = np.linalg.inv(left.X) @ right.X
+    assert np.abs(X_LR - X_LR[0]).max() < 1e-9
+    # The demonstrated lift lifts the board: above the straight line mid-way.
+    p = left.X[:, :3, 3]
+    chord = p[-1] - p[0]
+    lam = np.clip((p - p[0]) @ chord / (chord @ chord), 0.0, 1.0)
+    height = p[:, 2] - (p[0, 2] + lam * chord[2])
+    assert height.max() > 1e-3 and height.min() > -1e-4
+    # The tube: the floors at the ends (start and goal are fixed), never below them.
+    floor = PathOptions().global_path
+    assert left.tube[[0, -1]] == pytest.approx(
+        np.array([[floor.tube_floor_rad, floor.tube_floor_m]] * 2)
+    )
+    assert np.all(left.tube >= [floor.tube_floor_rad, floor.tube_floor_m])
+
+
+@pytest.mark.parametrize("roll", [np.pi, np.pi / 2, 0.0])
+def test_imitation_paths_lift_in_the_world_whatever_the_orientation(roll):
+    """A demonstration-sized motion (0.45 m) lifts by several cm mid-way and its tube opens
+    from the ProMP's variance, with the moving frame's z down, sideways or up."""
+    X0 = np.eye(4)
+    X0[:3, :3] = Rotation.from_euler("x", roll).as_matrix()
+    X0[:3, 3] = [0.40, -0.25, 0.25]
+    X1 = X0.copy()
+    X1[:3, 3] = [0.55, 0.17, 0.25]
+    path = imitation_samples(default_promp(), X0, X1, 2.0, PathOptions())
+    p = path.X[:, :3, 3]
+    assert p[[0, -1]] == pytest.approx(np.array([X0[:3, 3], X1[:3, 3]]))
+    assert (p[:, 2] - 0.25).max() > 0.03 and (p[:, 2] - 0.25).min() > -1e-3
+    floor = PathOptions().global_path.tube_floor_m
+    assert path.tube[0, 1] == pytest.approx(floor)
+    assert path.tube[:, 1].max() > 2.0 * floor
+
+
+def test_twists_are_the_derivatives_of_the_poses(plan, source):
+    for k, arm in ((4, "left"), (1, "right")):
+        path = source.path(k, arm)
+        t = np.linspace(0.1, path.duration_s - 0.1, 23)
+        h = 1e-4
+        for ti in t:
+            p0, _, _ = path.evaluate(ti - h)
+            p1, V, _ = path.evaluate(ti + h)
+            v = (p1[:3] - p0[:3]) / (2 * h)
+            R0 = Rotation.from_quat(p0[3:], scalar_first=True)
+            R1 = Rotation.from_quat(p1[3:], scalar_first=True)
+            w = (R1 * R0.inv()).as_rotvec() / (2 * h)
+            scale = max(1.0, np.abs(V).max())
+            # The stored samples are interpolated linearly: first-order agreement.
+            assert v == pytest.approx(V[3:], abs=0.05 * scale), (k, ti)
+            assert w == pytest.approx(V[:3], abs=0.05 * scale), (k, ti)
+
+
+def test_reach_goes_from_the_released_grasp_through_the_pregrasp_to_the_new_grasp(plan, source):
+    tl = PlanTimeline(plan)
+    reach = tl.segments[1]
+    o = PathOptions()
+    X_old = plan.initial.X_WB @ plan.initial.grasp["right"].X_BG
+    X_new = plan.segments[2].X_WB @ plan.segments[2].grasp["right"].X_BG
+    _same_pose(_eval(source, reach.start_s, 1)["right.pose_desired"], X_old)
+    _same_pose(_eval(source, reach.start_s + reach.motion_s, 1)["right.pose_desired"], X_new)
+    _same_pose(_eval(source, reach.end_s, 1)["right.pose_desired"], X_new)
+    # Retreat: back along the old grasp's z_G; the pre-grasp: back along the new one's.
+    straight = min(o.approach_s, 0.25 * reach.motion_s)
+    retreat = _eval(source, reach.start_s + straight, 1)["right.pose_desired"]
+    assert retreat[:3] == pytest.approx(X_old[:3, 3] - o.approach_distance_m * X_old[:3, 2])
+    pre = _eval(source, reach.start_s + reach.motion_s - straight, 1)["right.pose_desired"]
+    assert pre[:3] == pytest.approx(X_new[:3, 3] - o.approach_distance_m * X_new[:3, 2])
+    _same_pose(pre, np.r_[np.c_[X_new[:3, :3], pre[:3]], [[0, 0, 0, 1]]])
+    # The holding arm does not move.
+    for t in np.linspace(reach.start_s, reach.end_s, 7):
+        _same_pose(
+            _eval(source, t, 1)["left.pose_desired"], tcp_pose_W(plan, plan.segments[1], "left")
+        )
+
+
+def test_sampled_path_interpolates_and_rests_after_its_end():
+    X0 = np.eye(4)
+    X1 = np.eye(4)
+    X1[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix()
+    X1[:3, 3] = [0.2, 0.0, 0.0]
+    path = SampledPath(
+        np.array([0.0, 1.0]),
+        np.stack([X0, X1]),
+        np.array([[0, 0, 0.4, 0.2, 0, 0]] * 2, dtype=float),
+        np.array([[0.01, 0.002]] * 2),
+    )
+    pose, V, tube = path.evaluate(0.5)
+    assert pose[:3] == pytest.approx([0.1, 0.0, 0.0])
+    assert Rotation.from_quat(pose[3:], scalar_first=True).as_rotvec() == pytest.approx(
+        [0, 0, 0.2], abs=1e-3
+    )
+    assert V == pytest.approx([0, 0, 0.4, 0.2, 0, 0])
+    pose, V, _ = path.evaluate(2.0)
+    assert pose[:3] == pytest.approx([0.2, 0, 0]) and V == pytest.approx(np.zeros(6))
+
+
+def test_default_promp_is_cached():
+    assert default_promp() is default_promp()
+
+
+def test_too_fast_motions_are_lengthened_to_the_speed_limits():
+    plan = regrasp_plan()
+    options = TimelineOptions(max_tcp_speed_m_s=0.1, max_tcp_rate_rad_s=0.5)
+    base = PlanTimeline(plan, options)
+    timeline, source = MakeProMPTrajectorySource(plan, options)
+    ratios = source.SpeedRatios()
+    assert set(ratios) == {1, 4}  # the reach and the carry
+    for k, r in ratios.items():
+        assert r <= 1.0
+        if timeline.segments[k].motion_s > base.segments[k].motion_s:
+            assert r > 1.0 / 1.05  # the shortest time that keeps to the limits, to 2 %
+    assert timeline.segments[1].motion_s > base.segments[1].motion_s
+    # Generous limits leave the plan's durations alone.
+    relaxed = TimelineOptions(max_tcp_speed_m_s=10.0, max_tcp_rate_rad_s=10.0)
+    timeline, _ = MakeProMPTrajectorySource(plan, relaxed)
+    assert [t.motion_s for t in timeline.segments] == [
+        t.motion_s for t in PlanTimeline(plan, relaxed).segments
+    ]
+
+
+def test_carries_are_lifted_clear_of_the_obstacle():
+    """A level board carried low across the obstacle (0.12 m box at x = 0.6 m) along a
+    straight path (a ProMP of straight demonstrations): the path is lifted by the smallest
+    step that clears the box by board_clearance_m; a carry high above it is not lifted."""
+    from bimanual.core.collision import WorkcellCollisionModel
+
+    straight = HumanReachingModel(
+        lift_height_m=(0.0, 0.0), lateral_curvature_m=0.0, via_offset_m=0.0
+    )
+    promp = ProMP.fit(synthetic_demonstrations(model=straight))
+    model = WorkcellCollisionModel.from_scenario()
+    options = PathOptions()
+    X0 = np.eye(4)
+    X0[:3, 3] = [0.6, -0.35, 0.135]  # beside the obstacle, 0.125 m above the table
+    X1 = X0.copy()
+    X1[1, 3] = 0.35
+    flat = board_samples(promp, X0, X1, 2.0, options)
+    assert board_clearance(flat.X, model.board_size, model.boxes).min() < 0.01
+    lift = carry_lift(promp, X0, X1, model.board_size, model.boxes, options)
+    assert 0.0 < lift <= options.max_lift_m
+    lifted = board_samples(promp, X0, X1, 2.0, options, lift)
+    assert board_clearance(lifted.X, model.board_size, model.boxes).min() >= 0.02 - 1e-6
+    assert lifted.X[[0, -1], :3, 3] == pytest.approx(np.array([X0[:3, 3], X1[:3, 3]]))
+    assert lifted.V[[0, -1]] == pytest.approx(np.zeros((2, 6)), abs=1e-9)
+    # The smallest step that clears; the lift's velocity is the derivative of its height.
+    lower = board_samples(promp, X0, X1, 2.0, options, lift - options.lift_step_m)
+    assert board_clearance(lower.X, model.board_size, model.boxes).min() < 0.02
+    dz = np.gradient(lifted.X[:, 2, 3] - flat.X[:, 2, 3], lifted.t)
+    assert lifted.V[:, 5] - flat.V[:, 5] == pytest.approx(dz, abs=2e-3)
+    high = X0.copy(), X1.copy()
+    for X in high:
+        X[2, 3] = 0.4
+    assert carry_lift(promp, *high, model.board_size, model.boxes, options) == 0.0

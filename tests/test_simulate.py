@@ -1,0 +1,253 @@
+"""A plan simulated end to end in the Drake Diagram (QP controller, welds, forces), its
+metrics recomputed from the saved log, the replay; the simulate and diagram commands."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from meshcat_html import meshcat_paths
+from pydrake.geometry import StartMeshcat
+from pydrake.systems.framework import LeafSystem
+from scipy.spatial.transform import Rotation
+from test_grasp_planner import regrasp_plan
+
+from bimanual.cli import main
+from bimanual.core import metrics as M
+from bimanual.core.statics import gravity_wrench, shift_matrix
+from bimanual.core.tasks import BoardSpec, Operation, Task, save_task
+from bimanual.scenario import load_scenario
+from bimanual.simulate import LoadLog, MakeSimulationDiagram, SimulatePlan, hold_plan
+
+ARMS = ("left", "right")
+DRILL = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0.0, 0.0, -1.0], 2.0)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+@pytest.fixture(scope="module")
+def carry_and_drill(scenario, tmp_path_factory):
+    """A 1 s two-arm carry (2 cm sideways, 3 cm up) and a 2 s drilling, recorded."""
+    X_WB1 = scenario.board.initial_pose().GetAsMatrix4().copy()
+    X_WB1[:3, 3] += [0.0, 0.02, 0.03]
+    plan = hold_plan(scenario, Task(BoardSpec(), None, (DRILL,)), carry_to=X_WB1, carry_s=1.0)
+    out = tmp_path_factory.mktemp("sim")
+    meshcat = StartMeshcat()
+    result = SimulatePlan(
+        plan,
+        scenario,
+        meshcat=meshcat,
+        html=out / "replay.html",
+        log_path=out / "run.npz",
+        progress=False,
+    )
+    return plan, result, out
+
+
+def test_carry_and_drill_succeeds_with_the_board_held(carry_and_drill):
+    plan, result, _ = carry_and_drill
+    m = result.metrics
+    assert m["success"], m["reason"]
+    assert m["max_board_deviation_m"] < M.BOARD_DEVIATION_LIMIT_M
+    assert m["max_torque_utilisation"] < 1.0
+    assert m["max_grasp_load_utilisation"] < 1.0
+    for key, value in m.items():
+        if isinstance(value, float) and key != "planning_time_s":
+            assert math.isfinite(value), key
+    assert m["execution_time_s"] == pytest.approx(1.0 + 0.3 + 2.0)
+    # Both TCPs carried the board the same way (cooperative), along a path a little longer
+    # than the straight 36 mm.
+    for arm in ARMS:
+        assert 0.036 <= m[f"ee_path_length_m.{arm}"] < 0.06
+    assert m["qp_failed_ticks"] == 0
+    assert np.all(result.log["grasp_state"] == 1.0)
+
+
+def test_metrics_are_recomputed_from_the_saved_log(carry_and_drill):
+    _, result, out = carry_and_drill
+    log = LoadLog(out / "run.npz")
+    assert set(log) == set(result.log)
+    again = M.compute_metrics(log)
+    assert again.keys() == result.metrics.keys()
+    for key in again:
+        assert _same(again[key], result.metrics[key]), key
+
+
+def test_measured_grasp_loads_balance_the_board_under_the_drill(carry_and_drill):
+    """While the drill acts at full force, the grippers' wrenches (from the joint-7
+    reactions) balance the board's weight and the drill, and match the certificate that
+    the feed-forward commands."""
+    plan, result, _ = carry_and_drill
+    log = result.log
+    (a, b) = log["operation_windows"][0]
+    steady = (log["t"] > a + 0.3) & (log["t"] < b - 0.3)
+    assert steady.sum() > 100
+    board = log["board_state"][steady]
+    cert = plan.segments[-1].stability[0].w_G
+    residual = []
+    for j in np.flatnonzero(steady)[::10]:
+        R_WB = Rotation.from_quat(log["board_state"][j, :4], scalar_first=True).as_matrix()
+        X_WB = np.eye(4)
+        X_WB[:3, :3], X_WB[:3, 3] = R_WB, log["board_state"][j, 4:7]
+        total = gravity_wrench(plan.task.board.mass_kg) + DRILL.wrench_W(X_WB)
+        for arm in ARMS:
+            w_G = M.grasp_wrenches(
+                log[f"q_{arm}"][j : j + 1], log[f"F_joint7_{arm}"][j : j + 1], log[f"X_WBase_{arm}"]
+            )[0]
+            X_WG = X_WB @ plan.segments[-1].grasp[arm].X_BG
+            R = X_WG[:3, :3]
+            total = total + shift_matrix(X_WG[:3, 3], X_WB[:3, 3]) @ np.r_[R @ w_G[:3], R @ w_G[3:]]
+            assert w_G == pytest.approx(cert[arm], abs=0.5)
+        residual.append(total)
+    assert np.abs(residual).max() < 0.1  # [N, N m]
+    assert np.abs(board[:, 4:7] - plan.segments[-1].X_WB[:3, 3]).max() < 1e-3
+
+
+def test_replay_is_written(carry_and_drill):
+    _, _, out = carry_and_drill
+    html = out / "replay.html"
+    assert any("/drake/visual/board" in p for p in meshcat_paths(html))
+    assert html.stat().st_size > 100_000
+
+
+def test_regrasp_with_a_level_one_arm_hold_overloads_the_gripper(scenario):
+    """The right arm lets go, reaches and takes another grasp; the board stays put (the
+    weld) but one gripper alone cannot hold a level board by its edge: the grasp-load
+    check fails, as the stability LP predicts (u > 1)."""
+    plan = regrasp_plan()
+    assert plan.segments[0].stability[0].u > 1.0
+    if not MakeSimulationDiagram(plan, scenario).controller.HasInputPort("finger_openings"):
+        pytest.skip(
+            "the QPController has no finger_openings input: its collision model takes a "
+            "released hand's fingers as closed on the board, every tick is infeasible"
+        )
+    result = SimulatePlan(plan, scenario, progress=False)
+    m, log = result.metrics, result.log
+    assert not m["success"] and "grasp load utilisation" in m["reason"]
+    assert m["max_board_deviation_m"] < M.BOARD_DEVIATION_LIMIT_M
+    sim = MakeSimulationDiagram(plan, scenario)
+    tl = sim.timeline
+    expected = np.array([[float(tl.welds_at(t)[a] is not None) for a in ARMS] for t in log["t"]])
+    assert np.array_equal(log["grasp_state"], expected)
+    # At the weld-on time the right TCP is on its new grasp.
+    t_on = tl.weld_events[-1][0]
+    j = np.searchsorted(log["t"], t_on - 1e-9)
+    X_new = plan.segments[2].X_WB @ plan.segments[2].grasp["right"].X_BG
+    assert np.linalg.norm(log["X_WTcp_right"][j, :3] - X_new[:3, 3]) < 0.005
+    assert m["ee_path_length_m.right"] > 0.2  # retreat, transfer, approach
+
+
+class _HoldStill(LeafSystem):
+    """The controller's ports, holding the initial joint positions (no QP)."""
+
+    def __init__(self):
+        super().__init__()
+        for arm in ARMS:
+            for name, size in (
+                ("state", 14),
+                ("pose_desired", 7),
+                ("twist_desired", 6),
+                ("tube", 2),
+            ):
+                self.DeclareVectorInputPort(f"{arm}.{name}", size)
+        self.DeclareVectorInputPort("grasp_state", 2)
+        self.DeclareVectorInputPort("board_state", 13)
+        self._q = self.DeclareDiscreteState(14)
+        for i, arm in enumerate(ARMS):
+            self.DeclareVectorOutputPort(
+                f"{arm}.position_commanded",
+                7,
+                lambda c, o, i=i: o.SetFromVector(
+                    c.get_discrete_state(self._q).value()[7 * i : 7 * i + 7]
+                ),
+            )
+            self.DeclareVectorOutputPort(
+                f"{arm}.velocity_commanded", 7, lambda c, o: o.SetFromVector(np.zeros(7))
+            )
+
+    def SetInitialPositions(self, context, q_left, q_right):
+        context.get_mutable_discrete_state(self._q).SetFromVector(np.r_[q_left, q_right])
+
+
+def test_a_hand_that_misses_its_grasp_stops_the_simulation(scenario):
+    """With arms that never move, the right hand is 0.1 m from its new grasp when the weld
+    would switch on: the simulation stops there and says why."""
+    plan = regrasp_plan()
+    result = SimulatePlan(
+        plan, scenario, progress=False, make_controller=lambda model, options: _HoldStill()
+    )
+    m = result.metrics
+    t_on = MakeSimulationDiagram(plan, scenario).timeline.weld_events[-1][0]
+    assert result.sim_time_s == pytest.approx(t_on)
+    assert not m["success"]
+    assert "the right hand missed its grasp -x/+0.100/b" in m["reason"]
+    assert "by 100.0 mm" in m["reason"] and "stopped at" in m["reason"]
+    assert math.isnan(m["execution_time_s"])
+
+
+# The commands ------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def short_files(scenario, tmp_path):
+    drill = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0, 0, -1.0], 0.4)
+    task = Task(BoardSpec(), None, (drill,))
+    plan = hold_plan(scenario, task)
+    task_path = save_task(task, tmp_path / "task.yaml")
+    plan_path = plan.save(tmp_path / "plan.json")
+    return task_path, plan_path, tmp_path
+
+
+def test_simulate_command_writes_metrics_and_log(short_files, capsys):
+    task_path, plan_path, tmp = short_files
+    out, log = tmp / "m.json", tmp / "run.npz"
+    argv = ["simulate", str(task_path), "--plan", str(plan_path), "-o", str(out)]
+    assert main([*argv, "--log", str(log), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "max_board_deviation_m" in printed and "real time" in printed
+    data = json.loads(out.read_text())
+    assert data["success"] is True and data["planner"] == "hold"
+    recomputed = M.compute_metrics(LoadLog(log))
+    assert data["execution_time_s"] == pytest.approx(recomputed["execution_time_s"])
+    assert data["max_board_deviation_m"] == recomputed["max_board_deviation_m"]
+
+
+def test_simulate_command_plans_when_no_plan_is_given(short_files):
+    task_path, _, tmp = short_files
+    out = tmp / "planned.json"
+    assert main(["simulate", str(task_path), "-o", str(out), "--no-progress"]) == 0
+    data = json.loads(out.read_text())
+    assert data["planner"] == "ours" and data["plan"] is None
+    assert data["execution_time_s"] is not None and data["planning_time_s"] > 0
+
+
+def test_simulate_command_rejects_bad_input(short_files, scenario):
+    task_path, plan_path, tmp = short_files
+    out = tmp / "m.json"
+    other = save_task(Task(BoardSpec(), None, (DRILL,)), tmp / "other.yaml")  # not the plan's task
+    assert main(["simulate", str(other), "--plan", str(plan_path), "-o", str(out)]) == 2
+    assert main(["simulate", str(task_path), "--plan", str(tmp / "nope.json"), "-o", str(out)]) == 2
+    (tmp / "bad.json").write_text("{not json")
+    assert main(["simulate", str(task_path), "--plan", str(tmp / "bad.json"), "-o", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_diagram_command_draws_the_systems(short_files, capsys):
+    _, plan_path, tmp = short_files
+    svg = tmp / "diagram.svg"
+    assert main(["diagram", "--svg", str(svg), "--plan", str(plan_path)]) == 0
+    written = svg if svg.exists() else svg.with_suffix(".dot")
+    text = written.read_text()
+    for name in ("grasp_planner", "promp_source", "qp_controller", "hold_feedforward", "station"):
+        assert name in text, name
+    if written.suffix == ".dot":
+        assert "dot -Tsvg" in capsys.readouterr().out
