@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
+# The main job: the combined task (3 cuts + 2 drills, seed 0), planned and simulated.
 demo: $(STAMP)
-	$(VENV)/bin/bimanual demo --html out/demo_replay.html
+	$(VENV)/bin/bimanual task generate --kind combined --seed 0 -o out/demo_task.yaml
+	$(VENV)/bin/bimanual simulate out/demo_task.yaml --seed 0 -o out/demo_metrics.json \
+		--plan-out out/demo_plan.json --log out/demo_run.npz --html out/demo_replay.html
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -38,6 +38,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
     p.add_argument("-o", "--output", type=Path, required=True, help="metrics JSON to write")
     p.add_argument("--log", type=Path, default=None, help="write the log (.npz) here")
+    p.add_argument(
+        "--plan-out", type=Path, default=None, help="write the plan made here (without --plan)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_scenario_args(p)
     p.set_defaults(func=run)
@@ -95,6 +98,13 @@ def run(args) -> int:
     scenario = load_scenario_from_args(args)
     task = load_task(args.task)
     plan = load_or_plan(args, task, scenario)
+    if args.plan is None:
+        from .plan import summary
+
+        print(summary(plan))
+        if args.plan_out is not None:
+            plan.save(args.plan_out)
+            print(f"wrote {args.plan_out}")
     meshcat = None
     if args.meshcat or args.html is not None:
         from pydrake.geometry import StartMeshcat
