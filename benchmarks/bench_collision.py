@@ -4,10 +4,11 @@
    ``in_collision`` (margin 0) on batches of 1, 100 and 10,000 random two-arm
    configurations (uniform in the joint limits; the board at the scenario's pose, held by
    both arms).
-2. ``distance_constraints`` for one configuration, the QP controller's per-tick call:
-   both arms holding the board at the scenario's pose (IK of the default grasps), the same
-   with the board lowered to 6 cm above the obstacle (board rows active), and the mean
-   over random configurations.
+2. ``distance_constraints`` for one configuration: both arms holding the board at the
+   scenario's pose (IK of the default grasps), the same with the board lowered to 6 cm
+   above the obstacle (board rows active), and the mean over random configurations; and
+   in both holds the QP controller's per-tick call, a ``DistanceConstraintTracker``
+   between refreshes (12 rows), compiled (numba) and in numpy.
 3. Drake: per configuration, ``SetArmPositions`` (both arms) + ``SetBoardPose`` +
    ``QueryObject.ComputeSignedDistancePairwiseClosestPoints()`` on
    ``MakeBimanualStation(load_scenario())`` (7,468 geometry pairs), and the same with
@@ -90,6 +91,12 @@ def bench_constraints(model, scenario, X_WB, repeats, rng, n_random: int = 100) 
         d, _ = model.distance_constraints(*args, HELD)
         t = best_time(lambda a=args: model.distance_constraints(*a, HELD), repeats, 200)
         cases[name] = {"us": t * 1e6, "rows": len(d)}
+        for compiled in (True, False):
+            tracker = model.distance_constraint_tracker(12, compiled=compiled)
+            tracker(*args, HELD)  # the refresh
+            t = best_time(lambda a=args, f=tracker: f(*a, HELD), repeats, 200)
+            kind = "compiled" if tracker.compiled else "numpy"
+            cases[f"{name}: tracker, {kind}"] = {"us": t * 1e6, "rows": 12}
     qs = rng.uniform(Q_MIN, Q_MAX, (n_random, 2, 7))
     rows = [len(model.distance_constraints(q[0], q[1], X_WB, HELD)[0]) for q in qs]
 
@@ -139,7 +146,7 @@ def main(repeats: int = 5, seed: int = 0) -> dict:
     scenario = load_scenario()
     model = WorkcellCollisionModel.from_scenario(scenario)
     X_WB = scenario.board.initial_pose().GetAsMatrix4()
-    info = machine_info()
+    info = machine_info("numba")
     batches = bench_batches(model, X_WB, (1, 100, 10_000), repeats, rng)
     constraints = bench_constraints(model, scenario, X_WB, repeats, rng)
     drake = bench_drake(scenario, X_WB, 100, max(1, repeats // 2), rng)
@@ -156,10 +163,8 @@ def main(repeats: int = 5, seed: int = 0) -> dict:
                 f"{b[f'{key}_us_per_config']:>9.2f} us"
             )
     for name, c in constraints.items():
-        print(
-            f"{'distance_constraints, ' + name:<58} {'':>11} {c['us']:>9.1f} us "
-            f" ({c['rows']:.0f} rows)"
-        )
+        label = name if ": tracker" in name else "distance_constraints, " + name
+        print(f"{label:<58} {'':>11} {c['us']:>9.1f} us  ({c['rows']:.0f} rows)")
     print(
         f"{'Drake ComputeSignedDistancePairwiseClosestPoints':<58} {'':>11} "
         f"{drake['signed_distance_us']:>9.1f} us  ({drake['pairs']} pairs, set positions + query)"

@@ -22,7 +22,9 @@ from bimanual.scenario import load_scenario
 from bimanual.station import MakeBimanualStation
 
 ARM_OF = {"panda_left": "left", "panda_right": "right"}
+ARMS = ("left", "right")
 N_DRAKE = 300
+KERNELS = C._kernels.AVAILABLE  # numba installed: the tracker's compiled path exists
 
 
 @pytest.fixture(scope="module")
@@ -671,15 +673,39 @@ def _assert_same_rows(rows, rows0):
         np.testing.assert_allclose(J[i], J0[k], rtol=0, atol=1e-9)
 
 
-def test_tracker_rows_equal_distance_constraints_along_a_motion(model):
+def _assert_same_rows_up_to_ties(rows, rows0, tol=1e-12):
+    """As _assert_same_rows, where rows of equal distance (to rounding) at the cut of the
+    smallest K may differ: a row in one set only is as far as the last row of the other."""
+    (d, J, labels), (d0, J0, labels0) = rows, rows0
+    np.testing.assert_allclose(d, d0, rtol=0, atol=tol)
+    for (dA, JA, labA), (dB, JB, labB) in (((d, J, labels), (d0, J0, labels0)),
+                                           ((d0, J0, labels0), (d, J, labels))):  # fmt: skip
+        index = {lab: i for i, lab in enumerate(labB) if lab}
+        last = max((dB[i] for i in index.values()), default=np.inf)
+        for k, lab in enumerate(labA):
+            if not lab:
+                continue
+            if lab in index:
+                assert dA[k] == pytest.approx(dB[index[lab]], abs=tol)
+                np.testing.assert_allclose(JA[k], JB[index[lab]], rtol=0, atol=1e-9)
+            else:
+                assert dA[k] == pytest.approx(last, abs=tol)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled):
     """The tracker's cached candidates give the rows of distance_constraints at every
     tick of a motion that carries the board past the obstacle and folds the arms together,
-    while refreshing only now and then; a change of holders refreshes."""
+    while refreshing only now and then; a change of holders refreshes. Compiled, its body
+    frames equal arm_body_frames to rounding (numpy: exactly, the same code)."""
     rng = np.random.default_rng(21)
     qL0, qR0, X_GB = _constraint_case()
     qL1 = qL0 + rng.uniform(-0.6, 0.6, 7)
     qR1 = qR0 + rng.uniform(-0.6, 0.6, 7)
-    tracker = model.distance_constraint_tracker(12, influence_distance=0.1, cache_margin=0.03)
+    tracker = model.distance_constraint_tracker(
+        12, influence_distance=0.1, cache_margin=0.03, compiled=compiled
+    )
+    assert tracker.compiled == (compiled and KERNELS)
     held = "left"
     n = 120
     for k, s in enumerate(np.linspace(0.0, 1.0, n)):
@@ -695,9 +721,11 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model):
             qL, qR, X_WB, held, num_constraints=12, return_labels=True
         )
         _assert_same_rows((d, J, labels), (d0, J0, labels0))
-        np.testing.assert_array_equal(
-            tracker.frames[0], C.arm_body_frames(qL, model.X_WBase["left"])
-        )
+        for a, qa in enumerate((qL, qR)):
+            expected = C.arm_body_frames(qa, model.X_WBase[ARMS[a]])
+            np.testing.assert_allclose(
+                tracker.frames[a], expected, rtol=0, atol=0 if not tracker.compiled else 1e-14
+            )
     assert tracker.calls == n
     assert 2 <= tracker.refreshes < n // 2
 
@@ -724,6 +752,33 @@ def test_tracker_displacement_bound_is_conservative(model):
             )  # fmt: skip
             _assert_same_rows(rows, rows0)
         assert tracker.refreshes > before  # the steps add up past the margin
+
+
+@pytest.mark.skipif(not KERNELS, reason="numba is not installed")
+def test_compiled_tracker_equals_numpy_tracker(model):
+    """The compiled calls give the numpy calls' rows (distances and Jacobians to
+    rounding; rows of equal distance, e.g. mirrored pairs, may swap) and refresh at the
+    same ticks, with and without the board, for each holder set and finger openings. (The
+    board rides on the left TCP, so it is present only while the left arm holds it: in the
+    other hand's fingers its witness, at the board's mid-plane, would be ambiguous.)"""
+    rng = np.random.default_rng(24)
+    qL0, qR0, X_GB = _constraint_case()
+    step = rng.normal(scale=0.004, size=(2, 7))
+    for held, board, w in (("left", True, None), (("left", "right"), True, (0.03, 0.01)),
+                           ((), False, 0.02), ("right", False, 0.015)):  # fmt: skip
+        fast = model.distance_constraint_tracker(16, compiled=True)
+        slow = model.distance_constraint_tracker(16, compiled=False)
+        assert fast.compiled and not slow.compiled
+        for k in range(60):
+            qL, qR = qL0 + k * step[0], qR0 + k * step[1]
+            X_WB = _held_board(model, qL, X_GB) if board else None
+            d, J, labels = fast(qL, qR, X_WB, held, w, return_labels=True)
+            d0, J0, labels0 = slow(qL, qR, X_WB, held, w, return_labels=True)
+            _assert_same_rows_up_to_ties((d, J, labels), (d0, J0, labels0))
+            np.testing.assert_allclose(fast.frames, slow.frames, rtol=0, atol=1e-14)
+            assert fast.refreshes == slow.refreshes
+        assert 1 <= fast.refreshes < 30
+        assert sum(bool(lab) for lab in labels0) > 0  # rows were active
 
 
 def test_tracker_without_board_and_without_self_collision():

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from pydrake.math import RollPitchYaw
 from scipy.spatial.transform import Rotation
 
+from bimanual.core import _kernels
 from bimanual.core import kinematics as K
 from bimanual.core import qp as QP
 from bimanual.core.collision import WorkcellCollisionModel
@@ -439,7 +440,22 @@ def test_cooperative_constraint_keeps_the_grasps_rigid():
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
+def _diving_tick():
+    """The left hand diving at 0.5 m/s toward the obstacle, 2.5 cm from it: (q_left,
+    q_right, qdot_prev, desired poses)."""
+    qL, qR, X_top = _above_obstacle()
+    X_near = X_top.copy()
+    for _ in range(40):  # bisect the height where the hand is 2.5 cm from the box
+        q_near, ok = K.best_ik(np.linalg.inv(MODEL.X_WBase["left"]) @ X_near)
+        assert ok
+        gap = MODEL.min_distances(q_near, qR)["left_obstacle"] - 0.025
+        X_near[2, 3] -= gap
+    V_down = np.array([0, 0, 0, 0, 0, -0.5])
+    qdot_prev = np.r_[np.linalg.pinv(world_jacobian("left", q_near)) @ V_down, np.zeros(7)]
+    return q_near, qR, qdot_prev, {"left": X_near, "right": tcp_pose("right", qR)}
+
+
+@pytest.mark.parametrize("solver", ["active_set", "osqp", "clarabel"])
 def test_failure_holds_with_a_reason(solver):
     qL, qR = hold_configuration()
     qp = BimanualQP(QPParams(solver=solver), MODEL)
@@ -452,18 +468,11 @@ def test_failure_holds_with_a_reason(solver):
     assert np.all(r.qdot == 0) and not np.isnan(r.qdot).any() and r.objective == np.inf
     # Diving at 0.5 m/s toward the obstacle 1.5 cm above d_safe: no acceleration within
     # the limits brakes in time, the QP is infeasible.
-    qL, qR, X_top = _above_obstacle()
-    X_near = X_top.copy()
-    for _ in range(40):  # bisect the height where the hand is 2.5 cm from the box
-        q_near, ok = K.best_ik(np.linalg.inv(MODEL.X_WBase["left"]) @ X_near)
-        assert ok
-        gap = MODEL.min_distances(q_near, qR)["left_obstacle"] - 0.025
-        X_near[2, 3] -= gap
-    V_down = np.array([0, 0, 0, 0, 0, -0.5])
-    qdot_prev = np.r_[np.linalg.pinv(world_jacobian("left", q_near)) @ V_down, np.zeros(7)]
-    X = {"left": X_near, "right": tcp_pose("right", qR)}
+    q_near, qR, qdot_prev, X = _diving_tick()
     r = qp.solve(q_near, qR, qdot_prev, X, np.zeros((2, 6)), tube)
     assert not r.ok and r.reason
+    if solver == "active_set":  # the solver's finding, then its fallback's
+        assert r.reason.startswith("active set: infeasible; osqp: ")
     assert np.all(r.qdot == 0) and np.all(r.slack == 0)
     # and the next tick, from rest, works again
     r = qp.solve(q_near, qR, np.zeros(14), X, np.zeros((2, 6)), tube)
@@ -512,3 +521,219 @@ def test_repulsion_matches_khatib_field():
                 expected[i] *= p.v_rep_max / norm
         np.testing.assert_allclose(v, expected, atol=1e-12)
     assert box.signed_distance(np.array([0.6, 0.02, 0.1])) < 0  # one point was inside
+
+
+# ---------------------------------------------------------------------------------------
+# The compiled tick against the numpy one, and the active-set solver
+# ---------------------------------------------------------------------------------------
+
+needs_kernels = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba is not installed")
+
+
+def _tick_inputs(rng, k):
+    """Random tick inputs (random_tick), with per-axis tubes on some ticks and desired
+    rotations near a half turn on others (the rotation vector's other branch)."""
+    held = HELD_CHOICES[k % 4]
+    board = k % 3 != 0
+    q, qdot_prev = random_tick(rng, k % 5 == 0, held, board)
+    X = {a: tcp_pose(a, q[i]) for i, a in enumerate(ARMS)}
+    for a in ARMS:
+        X[a][:3, 3] += rng.normal(scale=0.05, size=3)
+        angle = np.pi - 1e-3 if k % 7 == 0 else rng.normal(scale=0.3)
+        axis = rng.normal(size=3)
+        R = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
+        X[a][:3, :3] = R @ X[a][:3, :3]
+    tube = rng.uniform(0.0, 0.05, (2, 6) if k % 2 else (2, 2))
+    V = rng.normal(scale=0.2, size=(2, 6))
+    return (q[0], q[1], qdot_prev, X, V, tube, held, X_WB0 if board else None)
+
+
+@needs_kernels
+@pytest.mark.parametrize("with_model", [True, False])
+def test_compiled_rows_equal_numpy_rows(with_model):
+    """The compiled kernels build the numpy path's program (cost, rows, bounds), sigma_min
+    and TCP Jacobians to rounding, tick after tick (the cooperative latch included), and
+    both solve it to the same qdot."""
+    rng = np.random.default_rng(30)
+    make = (lambda **kw: BimanualQP(QPParams(**kw), MODEL)) if with_model else free_qp
+    fast, slow = make(compiled=True), make(compiled=False)
+    assert fast._compiled and not slow._compiled
+    solved = 0
+    for k in range(48):
+        if k % 6 == 0:  # a new latch now and then; in between the latched pose is kept
+            fast.reset()
+            slow.reset()
+        args = _tick_inputs(rng, k)
+        a, b = fast.solve(*args), slow.solve(*args)
+        for name in ("_Q", "_b", "_L", "_U"):
+            x, y = getattr(fast, name), getattr(slow, name)
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(fast._M, slow._M, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fast._J, slow._J, rtol=0, atol=1e-14)
+        if fast.X_TcpLTcpR is None:
+            assert slow.X_TcpLTcpR is None
+        else:
+            np.testing.assert_allclose(fast.X_TcpLTcpR, slow.X_TcpLTcpR, atol=1e-14)
+        assert a.ok == b.ok, (a.reason, b.reason)
+        if a.ok:
+            solved += 1
+            np.testing.assert_allclose(a.sigma_min, b.sigma_min, rtol=0, atol=1e-13)
+            assert a.min_distance == pytest.approx(b.min_distance, abs=1e-14)
+            np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
+            assert a.objective == pytest.approx(b.objective, rel=1e-10, abs=1e-12)
+    assert solved >= 36
+
+
+@needs_kernels
+def test_active_set_solver_matches_refined_osqp():
+    """On random ticks the active-set solution is OSQP's refined one (to the latter's
+    regularisation, which lets it violate rows by up to ~1e-8), and it satisfies the KKT
+    conditions to 1e-9 (every row and bound to rounding)."""
+    rng = np.random.default_rng(31)
+    exact = BimanualQP(QPParams(), MODEL)
+    osqp = BimanualQP(QPParams(solver="osqp"), MODEL)
+    compared = 0
+    for k in range(60):
+        exact.reset()
+        osqp.reset()
+        args = _tick_inputs(rng, k)
+        a, b = exact.solve(*args), osqp.solve(*args)
+        if not (a.ok and b.ok and b.refined):
+            continue
+        compared += 1
+        assert a.refined
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(a.slack, b.slack, rtol=0, atol=1e-9)
+        assert a.objective == pytest.approx(b.objective, rel=1e-9, abs=1e-12)
+        u = np.r_[a.qdot, a.slack / exact.params.dt]
+        r = exact._M @ u
+        assert np.all(r >= exact._L - 1e-12) and np.all(r <= exact._U + 1e-12)
+        assert _kkt_optimal(exact._Q, exact._b, exact._M, exact._L, exact._U, u, tol=1e-9)
+    assert compared >= 40
+
+
+def _kkt_optimal(G, g, M, L, U, x, tol=1e-8):
+    """Whether x is the minimiser of 0.5 x'Gx + g'x on L <= Mx <= U: feasible, and the
+    gradient is a combination of the active rows' normals with multipliers of the right
+    signs (least squares; an independent check of the KKT conditions)."""
+    r = M @ x
+    if np.any(r < L - tol) or np.any(r > U + tol):
+        return False
+    lo = np.flatnonzero(np.abs(r - L) <= tol)
+    hi = np.flatnonzero(np.abs(r - U) <= tol)
+    C = np.concatenate((M[lo], M[hi]))
+    grad = G @ x + g
+    if len(C) == 0:
+        return np.abs(grad).max() < tol
+    y, *_ = np.linalg.lstsq(C.T, grad, rcond=None)
+    eq = np.r_[L[lo] == U[lo], L[hi] == U[hi]]
+    sign_ok = np.all(y[: len(lo)][~eq[: len(lo)]] >= -tol) and np.all(
+        y[len(lo) :][~eq[len(lo) :]] <= tol
+    )
+    return sign_ok and np.abs(C.T @ y - grad).max() < 1e-7
+
+
+@needs_kernels
+def test_active_set_solver_on_random_qps():
+    """Random strictly convex QPs with equalities, two-sided rows and bounds: the
+    solution satisfies the KKT conditions; infeasible, dependent and non-convex programs
+    are reported."""
+    rng = np.random.default_rng(32)
+    out = np.empty(3)
+    for trial in range(200):
+        n, m = int(rng.integers(2, 12)), int(rng.integers(0, 15))
+        B = rng.normal(size=(n, n))
+        G = B @ B.T + 1e-2 * np.eye(n)
+        g = rng.normal(size=n)
+        A = rng.normal(size=(m, n))
+        x0 = rng.normal(size=n)  # a feasible point
+        r0 = A @ x0
+        lo = r0 - rng.uniform(0, 1, m)
+        hi = r0 + rng.uniform(0, 1, m)
+        kind = rng.integers(0, 4, m)  # two-sided, lower only, upper only, equality
+        lo[kind == 2] = -np.inf
+        hi[kind == 1] = np.inf
+        kind[np.flatnonzero(kind == 3)[n - 1 :]] = 0  # fewer equalities than variables
+        lo[kind == 3] = hi[kind == 3] = r0[kind == 3]
+        blo, bhi = x0 - rng.uniform(0, 2, n), x0 + rng.uniform(0, 2, n)
+        if trial % 5 == 0:
+            bhi[0] = np.inf
+        M = np.ascontiguousarray(np.concatenate((A, np.eye(n))))
+        L, U = np.r_[lo, blo], np.r_[hi, bhi]
+        x = np.empty(n)
+        status = _kernels.qp_solve(G, g, 0.0, M, L, U, x, 1e-9, 1e-12, 500, out)
+        assert status == _kernels.SOLVED, (trial, status)
+        assert _kkt_optimal(G, g, M, L, U, x), trial
+        assert out[2] == pytest.approx(0.5 * x @ G @ x + g @ x, rel=1e-12, abs=1e-12)
+    G, g, x = np.eye(2), np.zeros(2), np.empty(2)
+    M = np.array([[1.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
+    infeasible = _kernels.qp_solve(  # x + y >= 3 with x, y <= 1
+        G, g, 0.0, M, np.array([3.0, -1, -1]), np.array([np.inf, 1, 1]), x, 1e-9, 1e-12, 500, out
+    )
+    assert infeasible == _kernels.INFEASIBLE
+    M2 = np.array([[1.0, 1.0], [2.0, 2.0], [1.0, 0.0], [0.0, 1.0]])  # the same equality twice
+    L2, U2 = np.array([1.0, 2.0, -5, -5]), np.array([1.0, 2.0, 5, 5])
+    assert _kernels.qp_solve(G, g, 0.0, M2, L2, U2, x, 1e-9, 1e-12, 500, out) == _kernels.DEPENDENT
+    not_convex = np.diag([1.0, -1.0])
+    status = _kernels.qp_solve(not_convex, g, 0.0, M, np.full(3, -1.0), np.full(3, 1.0), x,
+                               1e-9, 1e-12, 500, out)  # fmt: skip
+    assert status == _kernels.NOT_CONVEX
+
+
+@needs_kernels
+def test_active_set_failure_falls_back_to_osqp(monkeypatch):
+    """When the active-set solver gives up, OSQP with the refinement solves the tick (the
+    same solution)."""
+    rng = np.random.default_rng(33)
+    args = _tick_inputs(rng, 3)
+    qp = BimanualQP(QPParams(), MODEL)
+    r = qp.solve(*args)
+    assert r.ok and r.refined
+    monkeypatch.setattr(QP, "_AS_MAX_ITER", 0)
+    qp.reset()
+    fallback = qp.solve(*args)
+    assert fallback.ok and fallback.refined
+    np.testing.assert_allclose(fallback.qdot, r.qdot, atol=1e-7)
+    monkeypatch.setattr(QP, "_AS_MAX_ITER", 500)
+    assert qp.solve(*args).qdot == pytest.approx(r.qdot, abs=1e-14)
+
+
+@needs_kernels
+def test_compiled_repulsion_and_rotation_vectors():
+    """The kernels' APF repulsion and rotation vectors against the numpy ones (outside and
+    inside a box; rotations at every angle, near a half turn included)."""
+    qp = BimanualQP(QPParams(), MODEL)
+    box_R, box_t, box_h = qp._kbox
+    out = np.empty((2, 3))
+    rng = np.random.default_rng(34)
+    for _ in range(50):
+        P = rng.uniform([0.3, -0.3, 0.0], [0.9, 0.3, 0.5], (2, 3))
+        _kernels._repulsion(P, box_R, box_t, box_h, qp._par, out)
+        np.testing.assert_allclose(out, qp._repulsion(P), rtol=1e-12, atol=1e-15)
+    R = Rotation.random(200, random_state=35).as_matrix()
+    axes = rng.normal(size=(20, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    near = Rotation.from_rotvec((np.pi - rng.uniform(0, 0.1, (20, 1))) * axes).as_matrix()
+    v = np.empty(3)
+    for M in np.concatenate((R, near, np.eye(3)[None])):
+        _kernels._rotvec(M, v)
+        np.testing.assert_allclose(v, QP._rotvec(M), rtol=0, atol=1e-13)
+
+
+@needs_kernels
+def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
+    """Without numba the default parameters build the rows in numpy and solve with OSQP
+    and the refinement; the ticks equal the compiled ones (to the refinement's
+    regularisation)."""
+    compiled = BimanualQP(QPParams(), MODEL)
+    monkeypatch.setattr(_kernels, "AVAILABLE", False)
+    fallback = BimanualQP(QPParams(), MODEL)
+    assert compiled._compiled and compiled._active_set and compiled._tracker.compiled
+    assert not (fallback._compiled or fallback._active_set or fallback._tracker.compiled)
+    rng = np.random.default_rng(36)
+    for k in range(12):
+        args = _tick_inputs(rng, k)
+        a, b = compiled.solve(*args), fallback.solve(*args)
+        assert a.ok == b.ok, (a.reason, b.reason)
+        if a.ok and b.refined:
+            np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-7)

@@ -71,7 +71,9 @@ against boxes (a sphere pair is a point against a box of size 0), until the arms
 board have moved enough that a pair outside them could come within the influence
 distance (an exact displacement bound, no assumption on the motion). Its rows are those
 of ``distance_constraints``, computed by this second, independent route (the tests
-compare them). The forward kinematics is a
+compare them); between refreshes its calls run as compiled loops
+(:mod:`bimanual.core._kernels`, when numba is installed: ~10 us instead of ~150 us in
+numpy). The forward kinematics is a
 compact product of the seven DH transforms (:func:`arm_body_frames`, equal to
 :func:`bimanual.core.kinematics.link_transforms` to rounding, and several times faster
 for a single configuration). Batches are processed in
@@ -89,6 +91,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bimanual.core import _kernels
 from bimanual.core.panda import (
     COLLISION_SPHERES,
     D_FLANGE,
@@ -223,6 +226,9 @@ for _b in range(NUM_BODIES):
     _POINTS_HOM[4 * _b : 4 * _b + 3, NUM_SPHERES + _b] = BOUNDING_CENTRES_BODY[_b]
     _POINTS_HOM[4 * _b + 3, NUM_SPHERES + _b] = 1.0
 del _s, _b
+# The same points for the compiled kernels: body and body-frame position of each.
+_POINT_BODY = np.r_[SPHERE_BODY, np.arange(NUM_BODIES)].astype(np.int64)
+_POINT_LOCAL = np.ascontiguousarray(np.r_[SPHERE_CENTRES_BODY, BOUNDING_CENTRES_BODY])
 
 #: Blocks of this many configurations are processed at once by the batched queries.
 CHUNK_SIZE = 512
@@ -1144,6 +1150,7 @@ class WorkcellCollisionModel:
         self._box_corners_T = self._box_corners.reshape(-1, 3).T.copy()
         # Axes of the "boxes" of _tick_rows: identity (a sphere), the static boxes.
         self._R_all_static = np.concatenate((np.eye(3)[None], self._box_R))
+        self._box_t_c = np.ascontiguousarray(self._box_t)  # for the kernels
 
     # Inputs -----------------------------------------------------------------------------
 
@@ -1494,6 +1501,7 @@ class WorkcellCollisionModel:
         *,
         influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
         cache_margin: float = DEFAULT_CACHE_MARGIN,
+        compiled: bool = True,
     ) -> DistanceConstraintTracker:
         """A :class:`DistanceConstraintTracker`: :meth:`distance_constraints` for a control
         loop, the same rows at a fraction of the cost (see there)."""
@@ -1502,6 +1510,7 @@ class WorkcellCollisionModel:
             num_constraints,
             influence_distance=influence_distance,
             cache_margin=cache_margin,
+            compiled=compiled,
         )
 
     # One configuration: the steps of distance_constraints -------------------------------
@@ -1902,16 +1911,26 @@ class DistanceConstraintTracker:
     refresh rate adapts to it (about every ``cache_margin / (2 v dt)`` ticks for points
     moving at v).
 
+    Between refreshes a call is the body frames, the candidates' distances, the closest
+    pair of each group and the rows' Jacobians: with ``compiled`` (and numba installed,
+    :data:`bimanual.core._kernels.AVAILABLE`) as compiled loops
+    (:func:`bimanual.core._kernels.tracker_frames`, ``collision_rows``), else in numpy
+    (``WorkcellCollisionModel._tick_rows``); the two give the same rows to rounding. The
+    refresh is numpy in both.
+
     Args:
         model: the workcell.
         num_constraints: rows per call (the smallest, padded as in distance_constraints).
         influence_distance: rows below this signed distance [m].
         cache_margin: how much further than the influence distance the candidates reach
             [m]; larger: fewer refreshes, more candidates per call.
+        compiled: use the compiled kernels when numba is installed.
 
     Attributes:
-        frames: body frames (2, 12, 4, 4) of both arms at the last call (world frame).
+        frames: body frames (2, 12, 4, 4) of both arms at the last call (world frame;
+            compiled: a buffer that the next call overwrites).
         calls, refreshes: counts of calls and of refreshes.
+        compiled: whether the calls use the compiled kernels.
     """
 
     def __init__(
@@ -1921,6 +1940,7 @@ class DistanceConstraintTracker:
         *,
         influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
         cache_margin: float = DEFAULT_CACHE_MARGIN,
+        compiled: bool = True,
     ):
         if int(num_constraints) != num_constraints or num_constraints < 0:
             raise ValueError(f"num_constraints must be an integer >= 0, got {num_constraints}")
@@ -1932,14 +1952,25 @@ class DistanceConstraintTracker:
         self.num_constraints = int(num_constraints)
         self.influence_distance = float(influence_distance)
         self.cache_margin = float(cache_margin)
+        self.compiled = bool(compiled) and _kernels.AVAILABLE
         self.frames: np.ndarray | None = None
         self.calls = 0
         self.refreshes = 0
+        # Buffers of the compiled path.
+        K = self.num_constraints
+        self._X = np.empty((2, NUM_BODIES, 4, 4))
+        self._P = np.empty((3, 2 * _PTS))
+        self._d = np.empty(K)
+        self._J = np.empty((K, 2 * NUM_JOINTS))
+        self._groups = np.empty(K, dtype=np.int64)
+        self._R_all = np.concatenate((model._R_all_static, np.eye(3)[None]))
+        self._X_WB0_buf = np.eye(4)
         self.reset()
 
     def reset(self) -> None:
         """Forgets the candidates: the next call refreshes."""
         self._cand = None
+        self._kcand = None
         self._key = None
         self._P0 = None
         self._X_WB0 = None
@@ -1955,22 +1986,68 @@ class DistanceConstraintTracker:
         X_WB = m._tick_board(X_WB)
         w = m._tick_openings(finger_openings)
         held = m._held(held_by)
+        if self.compiled:
+            count = self._compiled_rows(q, w, X_WB, held)
+            d, J = self._d.copy(), self._J.copy()
+            if not return_labels:
+                return d, J
+            if self._cand.labels is None:
+                self._cand.labels = m._group_labels(self._cand)
+            labels = [self._cand.labels[g] for g in self._groups[:count].tolist()]
+            return d, J, labels + [""] * (self.num_constraints - count)
         X, P = m._tick_frames_points(q, w)
         self.frames = X
         self.calls += 1
         S = P.take(m._sph_ids, axis=1)
         key = (held, X_WB is None, float(w[0]), float(w[1]))
         if self._cand is None or key != self._key or not self._still_valid(S, X_WB):
-            self._cand = m._tick_candidates(
-                P, X_WB, held, self.influence_distance + self.cache_margin
-            )
-            self._key = key
+            self._refresh(P, X_WB, held, key)
             self._P0 = S
-            self._X_WB0 = None if X_WB is None else X_WB.copy()
-            self.refreshes += 1
         return m._tick_assemble(
             X, P, X_WB, held, self._cand, self.influence_distance, self.num_constraints,
             return_labels,
+        )  # fmt: skip
+
+    def _refresh(self, P: np.ndarray, X_WB, held, key) -> None:
+        self._cand = self.model._tick_candidates(
+            P, X_WB, held, self.influence_distance + self.cache_margin
+        )
+        self._key = key
+        self._X_WB0 = None if X_WB is None else X_WB.copy()
+        self.refreshes += 1
+
+    def _compiled_rows(self, q: np.ndarray, w: np.ndarray, X_WB, held: tuple[int, ...]) -> int:
+        """The compiled call on checked inputs (q (2, 7), w (2,), X_WB (4, 4) or None,
+        held as WorkcellCollisionModel._held): frames into self.frames, rows into self._d,
+        self._J, their groups into self._groups. Returns the number of rows below the
+        influence distance."""
+        m = self.model
+        has_board = X_WB is not None
+        Xb = np.ascontiguousarray(X_WB) if has_board else self._X_WB0_buf
+        w = np.ascontiguousarray(w)
+        key = (held, not has_board, float(w[0]), float(w[1]))
+        check = self._cand is not None and key == self._key
+        P0 = self._P0 if check else self._P
+        X_WB0 = self._X_WB0 if check and has_board else Xb
+        worst = _kernels.tracker_frames(
+            q, w, m._X_WBase2, _T_TABLE, _X_L7_GRIPPER, _HAND_Y_L7, _POINT_BODY, _POINT_LOCAL,
+            NUM_SPHERES, self._X, self._P, check, P0, has_board, Xb, X_WB0,
+            m._board_radius, m.self_collision,
+        )  # fmt: skip
+        self.frames = self._X
+        self.calls += 1
+        if not (check and worst <= self.cache_margin):
+            self._refresh(self._P, X_WB, held, key)
+            self._P0 = self._P.copy()
+            c = self._cand
+            self._kcand = tuple(
+                np.ascontiguousarray(a) for a in (c.a, c.b, c.rk, c.h, c.r, c.starts, c.att)
+            )
+        a, b, rk, h, r, starts, att = self._kcand
+        return _kernels.collision_rows(
+            self._P, has_board, Xb, m._board_samples_T, m._box_corners_T, m._box_t_c,
+            self._R_all, a, b, rk, h, r, starts, att, m._att_mask[held], self._X,
+            self.influence_distance, self._d, self._J, self._groups,
         )  # fmt: skip
 
     def _still_valid(self, S: np.ndarray, X_WB) -> bool:

@@ -68,31 +68,51 @@ Constraints (Eq. 22)
 
 Program and solver
 ------------------
-One :class:`pydrake.solvers.MathematicalProgram` is built at construction: one
-QuadraticCost, one LinearConstraint holding every row above (24 tube rows, the collision
-rows, 6 cooperation rows; rows that do not apply get zero coefficients and infinite
-bounds), one BoundingBoxConstraint (joint velocity bounds, slack >= 0). Each tick updates
-their coefficients in place (``UpdateCoefficients``, ``set_bounds``) and solves. The tube
-rows are scaled to velocity units (the slack enters as s / dt) so that every row is in
-m/s or rad/s.
+The program is ``min 0.5 u^T Q u + b^T u + c`` s.t. ``L <= M u <= U``, where M stacks
+every row above (24 tube rows, the collision rows, 6 cooperation rows; rows that do not
+apply get zero coefficients and infinite bounds) over the identity (joint velocity
+bounds, slack >= 0). The tube rows are scaled to velocity units (the slack enters as
+s / dt) so that every row is in m/s or rad/s. Q is positive definite (the damping and the
+slack weight), so the minimiser is unique.
 
-The solver's answer is then *refined*: the rows and bounds it meets are taken as
-equalities and the KKT system solved directly, with a few primal-dual active-set
-corrections (what OSQP's own polishing does; that one prints to the console when it finds
-no active constraint, so it is off). A refined solution satisfies the KKT conditions to
-rounding and is therefore the exact minimiser (the cost is strictly convex). OSQP first
-runs at a loose tolerance (``osqp_eps_first`` = 1e-3, enough to find the active set), and
-again at ``osqp_eps`` = 1e-6 in the rare case that the refinement cannot certify the
-first answer. Whatever is used is checked (finite, bounds and rows within
-``check_tolerance``); when the solver fails or the check does, the result is
-``qdot = 0`` (hold) with ``ok = False`` and a reason; qdot is never NaN.
+Each tick fills these arrays in place, with the compiled kernels of
+:mod:`bimanual.core._kernels` (``QPParams.compiled``, the default, when numba is
+installed: one pass of loops over the body frames, which the collision rows' tracker
+and the TCP Jacobians share, the collision rows, sigma_min, the cost and every row) or in
+numpy (the formulas above as array code; the same arrays to rounding, the reference of
+the tests).
 
-Solver choice, measured in ``benchmarks/bench_qp.py``: OSQP (ADMM) with the refinement
-is exact and about 4x faster than Clarabel (interior point) on these problems. Without
-the refinement, OSQP's iterates are about 2e-2 rad/s off at its default tolerance (1e-3)
-and 5e-4 rad/s off at 1e-6 (its error is the tolerance divided by the small curvature
-of the null-space directions, which only the damping weighs); Clarabel's are within
-about 3e-5.
+The default solver (``"active_set"``) is the dual active-set method of Goldfarb and
+Idnani (1983), compiled: from the unconstrained minimum it adds the equalities, then the
+most violated inequality at a time, dropping active ones whose multiplier would change
+sign; it ends at the exact minimiser (the KKT conditions hold to rounding) or reports the
+program infeasible. Should it fail (infeasible, dependent constraints, its iteration
+limit), OSQP solves the tick as below, and without numba OSQP is the solver.
+
+OSQP and Clarabel go through one :class:`pydrake.solvers.MathematicalProgram` built at
+construction (one QuadraticCost, one LinearConstraint with the rows, one
+BoundingBoxConstraint), its coefficients updated in place (``UpdateCoefficients``,
+``set_bounds``) before each solve. Their answer is then *refined*: the rows and bounds it
+meets are taken as equalities and the KKT system solved directly, with a few primal-dual
+active-set corrections (what OSQP's own polishing does; that one prints to the console
+when it finds no active constraint, so it is off). A refined solution satisfies the KKT
+conditions to about 1e-8 (the system is regularised by 1e-10). OSQP first runs at a
+loose tolerance (``osqp_eps_first`` = 1e-3, enough to find the active set), and again at
+``osqp_eps`` = 1e-6 in the rare case that the refinement cannot certify the first
+answer.
+
+Whatever is used is checked (finite, bounds and rows within ``check_tolerance``); when the
+solver fails or the check does, the result is ``qdot = 0`` (hold) with ``ok = False`` and
+a reason; qdot is never NaN.
+
+Speed, measured in ``benchmarks/bench_qp.py`` (both arms holding the board, 300 ticks):
+the compiled rows and the active-set solver take about 55 us a tick (rows ~40 us, of which
+Python's handling of the inputs is about half; solve ~10 us) against ~700 us for the numpy
+rows with OSQP and the refinement (rows ~460 us, OSQP ~120 us, refinement ~90 us).
+Without the refinement, OSQP's iterates are about 2e-2 rad/s off at its default tolerance
+(1e-3) and 5e-4 rad/s off at 1e-6 (its error is the tolerance divided by the small
+curvature of the null-space directions, which only the damping weighs); Clarabel's are
+within about 3e-5, at about 4x OSQP's time.
 """
 
 from __future__ import annotations
@@ -106,10 +126,18 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 from scipy.linalg.lapack import dgesv, dsyev
 
+from bimanual.core import _kernels
 from bimanual.core.collision import (
+    _HAND_Y_L7,
+    _POINT_BODY,
+    _POINT_LOCAL,
+    _T_TABLE,
+    _X_L7_GRIPPER,
     ARMS,
     DEFAULT_CACHE_MARGIN,
+    DEFAULT_FINGER_OPENING,
     DEFAULT_INFLUENCE_DISTANCE,
+    NUM_SPHERES,
     WorkcellCollisionModel,
     arm_body_frames,
 )
@@ -120,10 +148,21 @@ NUM_SLACK = 4  # [rot, pos] per arm
 NUM_VARS = 2 * NUM_JOINTS + NUM_SLACK
 NUM_TUBE_ROWS = 24  # 6 axes x 2 arms x (upper, lower)
 NUM_COOP_ROWS = 6
-SOLVERS = ("osqp", "clarabel")
+_HELD_INDEX = {(): (), ("left",): (0,), ("right",): (1,), ("left", "right"): (0, 1)}
+SOLVERS = ("active_set", "osqp", "clarabel")
 _ACTIVE_TOL = 1e-4  # a row or bound within this (relative) of u is taken as active
 _REFINE_ROUNDS = 6  # active-set changes tried by the refinement
 _KKT_REG = 1e-10  # regularisation of the refinement's KKT system
+_AS_TOL = 1e-12  # the active-set solver's feasibility tolerance (relative to 1 + |bound|)
+_AS_MAX_ITER = 500  # constraints the active-set solver may add before it gives up
+_AS_FAILURES = {
+    _kernels.INFEASIBLE: "infeasible",
+    _kernels.DEPENDENT: "dependent constraints",
+    _kernels.MAX_ITER: "iteration limit",
+    _kernels.NOT_CONVEX: "cost not positive definite",
+    _kernels.NON_FINITE: "non-finite solution",
+    _kernels.CHECK_FAILED: "check failed",
+}
 
 # L7 -> TCP: TransZ(D_FLANGE) RotZ(HAND_YAW) TransZ(D_HAND_TCP) = RotZ(HAND_YAW) TransZ(sum).
 _X_L7TCP = np.eye(4)
@@ -172,17 +211,23 @@ class QPParams:
         coop_gain: k_c, drift correction of the cooperative constraint [1/s].
         slack_max: largest slack [m or rad]; inf: the tube alone never makes the QP
             infeasible.
-        solver: ``"osqp"`` or ``"clarabel"``.
+        solver: ``"active_set"`` (the compiled dual active-set method, exact; OSQP with
+            the refinement when it fails, or without numba), ``"osqp"`` or
+            ``"clarabel"``.
         osqp_eps: OSQP's eps_abs and eps_rel [-] of a solution used as it is.
         osqp_eps_first: with ``refine``, the tolerance of a first, cheaper solve whose
             active set the refinement uses; if that fails, OSQP solves again at
             ``osqp_eps`` [-].
         osqp_polishing: OSQP's own polishing (off: it prints to the console when it finds
             no active constraint; ``refine`` does the same job silently).
-        refine: refine the solver's solution on its active set (module docstring).
+        refine: refine OSQP's or Clarabel's solution on its active set (module
+            docstring); the active-set solver's is exact.
         osqp_max_iter: OSQP's iteration limit [-].
         check_tolerance: largest violation of a bound or row accepted in the solution
             [rad/s or m/s].
+        compiled: build the rows with the compiled kernels (:mod:`bimanual.core._kernels`)
+            when numba is installed; else, and with False, in numpy (the same rows to
+            rounding).
     """
 
     dt: float = 0.01
@@ -209,13 +254,14 @@ class QPParams:
     cache_margin: float = DEFAULT_CACHE_MARGIN
     coop_gain: float = 5.0
     slack_max: float = np.inf
-    solver: str = "osqp"
+    solver: str = "active_set"
     osqp_eps: float = 1e-6
     osqp_eps_first: float = 1e-3
     osqp_polishing: bool = False
     refine: bool = True
     osqp_max_iter: int = 4000
     check_tolerance: float = 1e-3
+    compiled: bool = True
 
     def __post_init__(self):
         positive = ("dt", "k_track", "w_rot", "k_slack", "damping", "rho0_rep", "tcp_radius")
@@ -278,15 +324,17 @@ class QPResult:
         ok: the QP was solved and its solution passed the checks.
         reason: why not, "" when ok.
         objective: the cost at qdot (the constant term included); inf when not ok.
-        timings: {"rows": inputs, kinematics, collision rows, cost and constraints, the
-            program's update; "solve": the solver (both passes); "total": all, with the
-            refinement and the check} [s].
+        timings: {"rows": inputs, kinematics, collision rows, cost and constraints;
+            "solve": the solver (the active-set solver with its check; OSQP or Clarabel,
+            both passes, with the program's update); "total": all, with the refinement,
+            the check and the objective} [s].
         sigma_min: smallest singular value of each arm's TCP Jacobian (2,); nan when the
             tick failed.
         min_distance: smallest collision distance of the tick [m] (inf: none below the
             influence distance, or the tick failed).
-        refined: qdot is the exact solution on the active set (``QPParams.refine``), not
-            the solver's iterate.
+        refined: qdot is the exact minimiser (the active-set solver's, or the refinement
+            of OSQP's or Clarabel's on their active set, ``QPParams.refine``), not a
+            solver's iterate.
     """
 
     qdot: np.ndarray
@@ -401,7 +449,7 @@ def _pair(value, name: str, shape: tuple[int, ...], allow: tuple[tuple[int, ...]
         except KeyError as e:
             raise QPError(f"{name} must have the keys 'left' and 'right'") from e
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = np.ascontiguousarray(value, dtype=float)
     except (TypeError, ValueError) as e:
         raise QPError(f"{name} must be numeric: {e}") from e
     for s in (shape, *allow):
@@ -451,7 +499,10 @@ class BimanualQP:
         self._tracker = None
         if collision_model is not None:
             self._tracker = collision_model.distance_constraint_tracker(
-                self._K, influence_distance=p.influence_distance, cache_margin=p.cache_margin
+                self._K,
+                influence_distance=p.influence_distance,
+                cache_margin=p.cache_margin,
+                compiled=p.compiled,
             )
             self._boxes = [(b.X_WBox, b.size) for b in collision_model.boxes]
         else:
@@ -461,6 +512,7 @@ class BimanualQP:
             self._box_t = np.stack([X[:3, 3] for X, _ in self._boxes])
             self._box_h = 0.5 * np.stack([s for _, s in self._boxes])
         self._build_program()
+        self._build_kernel_inputs()
         self.reset()
 
     # Construction -----------------------------------------------------------------------
@@ -503,7 +555,7 @@ class BimanualQP:
         self._hi[14:] = p.slack_max / p.dt
         self._bounds = prog.AddBoundingBoxConstraint(self._lo, self._hi, self._x)
         self.prog = prog
-        if p.solver == "osqp":
+        if p.solver in ("osqp", "active_set"):  # OSQP: the active-set solver's fallback
             self._solver = OsqpSolver()
             sid = self._solver.id()
             passes = [p.osqp_eps_first, p.osqp_eps] if p.refine else [p.osqp_eps]
@@ -537,6 +589,50 @@ class BimanualQP:
         self._v_att_cap = np.array([p.v_att_max, p.v_att_max])  # (2 arms, [rot, pos])
         self._diag14 = (np.arange(14), np.arange(14))
         self._J = np.empty((2, 6, NUM_JOINTS))
+        self._coop_active = False  # the cooperation rows are set in the program
+
+    def _build_kernel_inputs(self) -> None:
+        """Parameters and buffers of the compiled tick (bimanual.core._kernels)."""
+        p = self.params
+        K = _kernels
+        self._compiled = bool(p.compiled) and K.AVAILABLE
+        self._active_set = p.solver == "active_set" and K.AVAILABLE
+        par = np.zeros(K.NUM_P)
+        par[K.P_DT], par[K.P_K_TRACK], par[K.P_W_ROT] = p.dt, p.k_track, p.w_rot
+        par[K.P_K_MANIP], par[K.P_DAMPING], par[K.P_K_ATT] = p.k_manip, p.damping, p.k_att
+        par[K.P_V_ATT_ROT], par[K.P_V_ATT_POS] = p.v_att_max
+        par[K.P_ETA_REP], par[K.P_RHO0], par[K.P_V_REP_MAX] = p.eta_rep, p.rho0_rep, p.v_rep_max
+        par[K.P_TCP_RADIUS], par[K.P_JOINT_GAIN] = p.tcp_radius, p.joint_damper_gain
+        par[K.P_D_SAFE], par[K.P_COLL_GAIN] = p.d_safe, p.collision_gain
+        par[K.P_V_RECOVERY], par[K.P_INFLUENCE] = p.collision_recovery_speed, p.influence_distance
+        par[K.P_COOP_GAIN] = p.coop_gain
+        par[K.P_REPULSION] = float(bool(self._boxes) and p.eta_rep > 0)
+        par[K.P_RADII] = self._inv_sqrt3
+        self._par = par
+        self._lim = np.stack(
+            (self._lim_lo, self._lim_hi, self._v_max, self._a_dt, self._two_a2[:14])
+        )
+        if self._boxes:
+            self._kbox = tuple(
+                np.ascontiguousarray(a) for a in (self._box_R, self._box_t, self._box_h)
+            )
+        else:
+            self._kbox = (np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
+        self._X = np.empty((2, 12, 4, 4))  # body frames without a collision model
+        self._P = np.empty((3, 2 * len(_POINT_BODY)))
+        self._w_default = np.full(2, DEFAULT_FINGER_OPENING)
+        self._no_rows = (np.zeros(0), np.zeros((0, 2 * NUM_JOINTS)))
+        self._X_LR_buf = np.eye(4)
+        self._eye4 = np.eye(4)  # in place of an absent board pose (not written)
+        self._latched = np.zeros(1, dtype=bool)
+        self._sigma = np.empty(2)
+        self._X_WTcp = np.empty((2, 4, 4))
+        self._kout = np.empty(2)
+        self._u = np.empty(NUM_VARS)
+        self._kcheck = np.empty(3)
+        self._held_memo = {}
+        if self.collision_model is not None:
+            self._w_board = np.full(2, self.collision_model.board_size[2])
 
     @property
     def X_TcpLTcpR(self) -> np.ndarray | None:
@@ -558,7 +654,6 @@ class BimanualQP:
     def reset(self) -> None:
         """Forgets the latched cooperative grasp and the collision candidates."""
         self._X_LR = None
-        self._coop_active = False
         if self._tracker is not None:
             self._tracker.reset()
 
@@ -606,26 +701,108 @@ class BimanualQP:
             if qa.shape != (NUM_JOINTS,):
                 raise QPError(f"{name} must have shape (7,), got {qa.shape}")
             q[a] = qa
-        qdot_prev = np.asarray(qdot_prev, dtype=float)
+        qdot_prev = np.ascontiguousarray(qdot_prev, dtype=float)
         if qdot_prev.shape != (2 * NUM_JOINTS,):
             raise QPError(f"qdot_prev must have shape (14,), got {qdot_prev.shape}")
         Xd = _pair(X_WTcp_desired, "X_WTcp_desired", (4, 4))
         Vd = _pair(V_WTcp_desired, "V_WTcp_desired", (6,))
         tb = _pair(tube, "tube", (2,), ((6,),))
-        held = self._held(held_by)
+        try:
+            held = self._held_memo[held_by]
+        except (KeyError, TypeError):  # not seen yet, or not hashable (a list)
+            held = self._held(held_by)
+            if isinstance(held_by, str | tuple):
+                self._held_memo[held_by] = held
         if X_WB is not None:
-            X_WB = np.asarray(X_WB, dtype=float)
+            X_WB = np.ascontiguousarray(X_WB, dtype=float)
             if X_WB.shape != (4, 4):
                 raise QPError(f"X_WB must be a 4x4 pose or None, got {X_WB.shape}")
-        # One sum per input: NaN and inf propagate (a sum that overflows is no input).
-        total = q.sum() + qdot_prev.sum() + Xd.sum() + Vd.sum() + tb.sum()
-        if X_WB is not None:
-            total += X_WB.sum()
-        if not math.isfinite(total):
-            return self._fail("non-finite input", t0, t0)
-        if tb.min() < 0:
-            return self._fail("negative tube radius", t0, t0)
+        if self._compiled:
+            has_board = X_WB is not None
+            bad = _kernels.bad_inputs(
+                q, qdot_prev, Xd, Vd, tb, X_WB if has_board else self._eye4, has_board
+            )
+        else:  # one sum per input: NaN and inf propagate (a sum that overflows is no input)
+            total = q.sum() + qdot_prev.sum() + Xd.sum() + Vd.sum() + tb.sum()
+            if X_WB is not None:
+                total += X_WB.sum()
+            bad = 1 if not math.isfinite(total) else 2 if tb.min() < 0 else 0
+        if bad:
+            return self._fail("non-finite input" if bad == 1 else "negative tube radius", t0, t0)
 
+        if self._compiled:
+            c, sigma, d_min = self._rows_compiled(
+                q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings
+            )
+        else:
+            c, sigma, d_min = self._rows_numpy(
+                q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings
+            )
+        t1 = time.perf_counter()
+        u, refined, reason, t_solve, objective = self._solve_rows(c)
+        t2 = t1 + t_solve
+        if u is None:
+            return self._fail(reason, t0, t1, t2)
+        t3 = time.perf_counter()
+        return QPResult(
+            qdot=u[:14],
+            slack=u[14:] * p.dt,
+            ok=True,
+            reason="",
+            objective=objective,
+            timings={"rows": t1 - t0, "solve": t2 - t1, "total": t3 - t0},
+            sigma_min=sigma,
+            min_distance=d_min,
+            refined=refined,
+        )
+
+    # Rows of the tick --------------------------------------------------------------------
+
+    def _rows_compiled(self, q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings):
+        """The cost, rows and bounds into the program's buffers with the compiled kernels
+        (the same as _rows_numpy to rounding). Returns the cost's constant, sigma_min (2,)
+        and the smallest collision distance."""
+        if self._tracker is not None:
+            if finger_openings is None:
+                w = self._w_board
+            else:
+                try:
+                    w = self.collision_model._tick_openings(finger_openings)
+                except ValueError as e:
+                    raise QPError(str(e)) from e
+            tracker = self._tracker
+            tracker._compiled_rows(q, w, X_WB, _HELD_INDEX[held])
+            X, d, Jd = tracker._X, tracker._d, tracker._J
+        else:
+            X, (d, Jd) = self._X, self._no_rows
+            dummy = self._eye4
+            _kernels.tracker_frames(
+                q, self._w_default, self._X_WBase2, _T_TABLE, _X_L7_GRIPPER, _HAND_Y_L7,
+                _POINT_BODY, _POINT_LOCAL, NUM_SPHERES, X, self._P, False, self._P, False,
+                dummy, dummy, 0.0, False,
+            )  # fmt: skip
+        latched = self._latched
+        latched[0] = self._X_LR is not None
+        if latched[0]:
+            self._X_LR_buf[:] = self._X_LR
+        box_R, box_t, box_h = self._kbox
+        _kernels.qp_rows(
+            X, _X_L7TCP, q.reshape(-1), qdot_prev, Xd, Vd, tb, len(held), self._X_LR_buf,
+            latched, d, Jd, self._par, box_R, box_t, box_h, self._lim, self._Q, self._b,
+            self._M, self._L, self._U, self._J, self._sigma, self._X_WTcp, self._kout,
+        )  # fmt: skip
+        self._coop_active = len(held) == 2
+        if not self._coop_active:
+            self._X_LR = None
+        elif self._X_LR is None:
+            self._X_LR = self._X_LR_buf.copy()
+        return float(self._kout[0]), self._sigma.copy(), float(self._kout[1])
+
+    def _rows_numpy(self, q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings):
+        """The cost, rows and bounds into the program's buffers in numpy (the module
+        docstring's formulas). Returns the cost's constant, sigma_min (2,) and the
+        smallest collision distance."""
+        p = self.params
         # Kinematics (world frame) and collision rows.
         if self._tracker is not None:
             try:
@@ -704,21 +881,41 @@ class BimanualQP:
 
         # Bounds: velocity, acceleration, joint position damper.
         self._joint_bounds(q.reshape(-1), qdot_prev)
+        return c, sigma, d_min
 
-        # Update the program in place and solve.
-        self._cost.evaluator().UpdateCoefficients(Q, b, c, is_convex=True)
-        self._lin.evaluator().UpdateCoefficients(A, lb, ub)
+    # The solve ---------------------------------------------------------------------------
+
+    def _solve_rows(self, c: float):
+        """Solves the program in the buffers: the active-set solver (with its check), or
+        after its failure and for the other solvers, Drake's solver with the refinement.
+        Returns (u or None, refined, reason, solver time [s], objective); u is clipped to
+        the bounds, the objective is the cost there (c its constant)."""
+        p = self.params
+        failed, t_solve = "", 0.0
+        if self._active_set:
+            ts = time.perf_counter()
+            out = self._kcheck
+            status = _kernels.qp_solve(
+                self._Q, self._b, c, self._M, self._L, self._U, self._u, p.check_tolerance,
+                _AS_TOL, _AS_MAX_ITER, out,
+            )  # fmt: skip
+            t_solve = time.perf_counter() - ts
+            if status == _kernels.SOLVED:
+                return self._u.copy(), True, "", t_solve, float(out[2])
+            failed = f"active set: {_AS_FAILURES[status]}; "
+        self._cost.evaluator().UpdateCoefficients(self._Q, self._b, c, is_convex=True)
+        self._lin.evaluator().UpdateCoefficients(self._A, self._lb, self._ub)
         self._bounds.evaluator().set_bounds(self._lo, self._hi)
-        t1 = time.perf_counter()
-        # Solve; with refinement, first at a loose tolerance (the active set is what
-        # matters), again at the tight one if the refinement cannot certify the result.
-        u, refined, reason, t_solve = None, False, "", 0.0
+        # With refinement, first at a loose tolerance (the active set is what matters),
+        # again at the tight one if the refinement cannot certify the result.
+        name = "osqp" if p.solver == "active_set" else p.solver
+        u, refined, reason = None, False, ""
         for options in self._passes:
             ts = time.perf_counter()
             result = self._solver.Solve(self.prog, None, options)
             t_solve += time.perf_counter() - ts
             if not result.is_success():
-                reason = f"{p.solver}: {result.get_solution_result()}"
+                reason = f"{name}: {result.get_solution_result()}"
                 continue
             candidate = result.GetSolution(self._x)
             r = self._M @ candidate
@@ -730,23 +927,10 @@ class BimanualQP:
             reason = self._check(candidate, r)
             if not reason:
                 u = candidate
-        t2 = t1 + t_solve
         if u is None:
-            return self._fail(reason, t0, t1, t2)
+            return None, False, failed + reason, t_solve, np.inf
         u = np.minimum(np.maximum(u, self._lo), self._hi)
-        objective = float(0.5 * u @ Q @ u + b @ u + c)
-        t3 = time.perf_counter()
-        return QPResult(
-            qdot=u[:14],
-            slack=u[14:] * p.dt,
-            ok=True,
-            reason="",
-            objective=objective,
-            timings={"rows": t1 - t0, "solve": t2 - t1, "total": t3 - t0},
-            sigma_min=sigma,
-            min_distance=d_min,
-            refined=refined,
-        )
+        return u, refined, "", t_solve, float(0.5 * u @ self._Q @ u + self._b @ u + c)
 
     # Pieces of the tick -----------------------------------------------------------------
 
