@@ -7,8 +7,8 @@ import pytest
 
 from bimanual.core import intersections as I
 from bimanual.core import kinematics as K
-from bimanual.core.grasps import edge_grasp
-from bimanual.core.panda import Q_MAX, Q_MIN
+from bimanual.core.grasps import edge_grasp, edge_grasp_candidates
+from bimanual.core.panda import Q_MAX, Q_MIN, Q_READY
 from bimanual.core.stability import check_stability
 from bimanual.core.tasks import BoardSpec
 from bimanual.scenario import load_scenario
@@ -279,3 +279,100 @@ def test_bad_inputs(ctx, X0):
         I.find_intermediate(ctx, X0, "left", G_L, G_R, None, {"left": q["left"]})
     with pytest.raises(I.IntersectionInputError, match="rng"):
         I.find_intermediate(ctx, X0, "left", G_L, G_R, None, q, rng=None)
+
+
+# The transition oracle ------------------------------------------------------------------
+
+Q_PARK = {"left": Q_READY, "right": Q_READY}
+
+
+@pytest.fixture(scope="module")
+def table(ctx):
+    params = I.IntersectionParams()
+    refs = I.reference_poses([0.5, 0.0, 0.3], np.radians(np.arange(8) * 45.0))
+    X = I.hang_seeds(ctx, G_L, refs, 192, params, np.random.default_rng(0))
+    return I.HangTable(ctx, "left", G_L, X, Q_PARK, params)
+
+
+def test_hang_seeds_start_with_the_references(ctx, table):
+    refs = I.reference_poses([0.5, 0.0, 0.3], np.radians(np.arange(8) * 45.0))
+    assert table.X_WB.shape == (8 + 192, 4, 4)
+    np.testing.assert_array_equal(table.X_WB[:8], refs)
+    d = -np.einsum("nij,j->ni", table.X_WB[8:, :3, :3], G_L.X_BG[:3, 3])
+    angle = np.arccos(-d[:, 2] / np.linalg.norm(d, axis=1))
+    assert np.all(angle <= I.IntersectionParams().seed_tilt + 1e-9)
+    # Level, the 2.4 kg board does not hang from one grasp; some hanging seeds do.
+    assert not table.holds[:8].any() and table.holds.any()
+
+
+def test_hang_table_agrees_with_find_intermediate(ctx, X0, table):
+    """The oracle says a regrasp is feasible exactly when the intersection search finds
+    a hold from the same poses (and the same IK reference), and the search then finds
+    the same hold from the oracle's feasible poses alone."""
+    params = table.params
+    q = start_q(ctx, X0, (G_L, G_R))
+    q_free = {"left": q["left"], "right": Q_READY}  # the right arm free, parked
+    grasps = edge_grasp_candidates((0.60, 0.40, 0.02))
+    rng = np.random.default_rng(1)
+    cases = [(G_R, grasps[i]) for i in rng.choice(len(grasps), 6, replace=False)]
+    cases += [(G_R, None), (grasp("-x", 0.0, "a"), G_R), (None, G_R2)]
+    answers, compared = [], False
+    for before, after in cases:
+        ok = table.feasible(before, after)
+        start = q if before is not None else q_free
+        res = I.find_intermediate(ctx, X0, "left", G_L, before, after, start, params, rng=0,
+                                  seeds=table.X_WB, q_ref=Q_PARK)  # fmt: skip
+        assert ok == (res is not None), (before, after)
+        answers.append(ok)
+        if ok and not compared:
+            recheck(ctx, res, params)
+            again = I.find_intermediate(ctx, X0, "left", G_L, before, after, start, params,
+                                        rng=0, seeds=table.seeds(before, after),
+                                        q_ref=Q_PARK)  # fmt: skip
+            np.testing.assert_array_equal(again.X_WB, res.X_WB)
+            compared = True
+    assert compared and not all(answers)
+
+
+def _one_arm_box_use(ctx, grasp, d):
+    """Largest box utilisation of a lone gripper at ``grasp`` with gravity along the
+    unit directions d (n, 3) in the board frame: its wrench is minus the weight's about
+    the TCP, in G."""
+    w_min, w_max = ctx.gripper.wrench_box()
+    c = -grasp.X_BG[:3, 3]
+    R_GB = grasp.X_BG[:3, :3].T
+    weight = ctx.board.mass_kg * ctx.g * d
+    w = -np.concatenate([np.cross(c, weight) @ R_GB.T, weight @ R_GB.T], axis=1)
+    return np.max(np.maximum(w / w_max, w / w_min), axis=1)
+
+
+def test_shared_hold_condition_is_necessary(ctx, X0):
+    """Wherever both grasps' lone wrenches fit their boxes for one gravity direction,
+    the condition holds; it rejects the 2.4 kg corner holds that MTC cannot share."""
+    # The closed form is the stability check's box utilisation.
+    X = I.balanced_seeds(ctx, X0, G_L, 20, I.IntersectionParams(), np.random.default_rng(0))
+    q = K.best_ik(np.linalg.inv(ctx.X_WBase["left"]) @ X @ G_L.X_BG, ctx.q7_samples)[0]
+    k = int(np.flatnonzero(np.all(np.isfinite(q), axis=1))[0])
+    res = check_stability(X[k], [G_L], [q[k]], [ctx.X_WBase["left"]], ctx.board.mass_kg,
+                          gripper=ctx.gripper, finger_opening=ctx.thickness)  # fmt: skip
+    d = X[k][:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    assert _one_arm_box_use(ctx, G_L, d[None])[0] == pytest.approx(res.u_box, rel=1e-9)
+
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    grasps = edge_grasp_candidates((0.60, 0.40, 0.02), spacing=0.04)
+    light = ctx.with_board(BoardSpec((0.60, 0.40, 0.02), 1.0))
+    shared = 0
+    for c in (ctx, light):
+        for i, j in rng.integers(0, len(grasps), (40, 2)):
+            both = (_one_arm_box_use(c, grasps[i], d) <= 0.95) & (
+                _one_arm_box_use(c, grasps[j], d) <= 0.95
+            )
+            if both.any():
+                shared += 1
+                assert I.shared_hold_possible(c, grasps[i], grasps[j], 0.05)
+    assert shared >= 5
+    corner = (grasp("+x", 0.14, "a"), grasp("+y", 0.24, "a"))
+    assert I.shared_hold_possible(light, *corner, 0.05)
+    assert not I.shared_hold_possible(ctx, *corner, 0.05)

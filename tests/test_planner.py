@@ -7,12 +7,12 @@ coarse performance map keeps the tests fast (the default map's build takes ~15 s
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from bimanual.core.candidates import CandidateParams, generate_candidates
-from bimanual.core.graph import brute_force_min_regrasps
+from bimanual.core.candidates import CandidateParams, generate_candidates, refine_stability
 from bimanual.core.performance_map import MapParams, build_map
 from bimanual.core.plan import Plan
 from bimanual.core.tasks import BoardSpec, Operation, Task, generate_task, save_task
@@ -57,34 +57,103 @@ def test_a_light_drill_the_initial_hold_resists_needs_no_regrasp(pmap):
     assert validate_plan(plan).ok, validate_plan(plan).problems
 
 
-def test_search_finds_the_brute_force_minimum(pmap):
-    # Drills near each short edge force the default short-edge grasps to move.
-    task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.0, 0.12))
-    plan = plan_task(task, params=FAST, performance_map=pmap)
-    workcell, scenario = make_workcell(task)
-    init = initial_configuration(task, scenario, workcell)
+def _candidates(task, params, pmap):
     from bimanual.planners.ours import _grasp_obj
 
+    workcell, scenario = make_workcell(task)
+    init = initial_configuration(task, scenario, workcell)
     cs = generate_candidates(
         workcell, list(task.operations),
         (init.X_WB, _grasp_obj(init, "left"), _grasp_obj(init, "right"),
          init.q["left"], init.q["right"]),
-        FAST.candidates, pmap, np.random.default_rng([0, 1]),
+        params, pmap, np.random.default_rng([0, 1]),
     )  # fmt: skip
-    # The search's minimum over the candidates left after pruning the configurations
-    # that no transition reaches equals the exhaustive one.
-    stable = cs.stable.copy()
-    for m, n in plan.stats["pruned"]:
-        stable[m, n] = False
-    columns = [np.flatnonzero(row) for row in stable]
-    best = brute_force_min_regrasps(cs.node_set(), columns, 0)
+    return cs, workcell
+
+
+def _brute_force(cs, columns, feasible) -> int:
+    """Fewest regrasps over all paths by exhaustive DP over node pairs, a transition
+    allowed when ``feasible(left before, right before, left after, right after)``."""
+    ids = [g.id for g in cs.grasps]
+    gid = lambda i: "" if i < 0 else ids[i]  # noqa: E731
+    best = {0: 0}
+    for col in columns:
+        nxt = {}
+        for v in col:
+            after = (gid(cs.g_left[v]), gid(cs.g_right[v]))
+            costs = []
+            for u, c in best.items():
+                before = (gid(cs.g_left[u]), gid(cs.g_right[u]))
+                r = sum(a != b for a, b in zip(before, after, strict=True))
+                if r == 0 or feasible(*before, *after):
+                    costs.append(c + r)
+            if costs:
+                nxt[int(v)] = min(costs)
+        best = nxt
+    return min(best.values())
+
+
+def test_search_finds_the_brute_force_minimum(pmap):
+    # Drills near each short edge force the default short-edge grasps to move.
+    task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.0, 0.12))
+    plan = plan_task(task, params=FAST, performance_map=pmap)
+    cs, _ = _candidates(task, FAST.candidates, pmap)
+    # The regrasps the oracle ruled out (by holder, by released grasp, one by one).
+    pruned = plan.stats["pruned"]
+    holders = {tuple(x) for x in pruned["holders"]}
+    releases = {tuple(x) for x in pruned["releases"]}
+    takes = {tuple(x) for x in pruned["regrasps"]}
+
+    def single(arm, g_h, g_b, g_a):
+        return (
+            bool(g_h)
+            and (arm, g_h) not in holders
+            and (arm, g_h, g_b) not in releases
+            and ((arm, g_h, g_b, g_a) not in takes)
+        )
+
+    def feasible(gl, gr, gl2, gr2):
+        if gl == gl2:
+            return single("left", gl, gr, gr2)
+        if gr == gr2:
+            return single("right", gr, gl, gl2)
+        return (single("left", gl, gr, gr2) and single("right", gr2, gl, gl2)) or (
+            single("right", gr, gl, gl2) and single("left", gl2, gr, gr2)
+        )
+
+    # The search's minimum over the transitions not ruled out equals the exhaustive one,
+    # and ruling out transitions cannot lower it.
+    best = _brute_force(cs, cs.columns(), feasible)
     assert best >= 1
-    assert brute_force_min_regrasps(cs.node_set(), cs.columns(), 0) <= best
+    assert _brute_force(cs, cs.columns(), lambda *g: True) <= best
     assert plan.stats["graph_regrasps"] == best
     assert plan.regrasps() == best
     report = validate_plan(plan)
     assert report.ok, report.problems
     assert plan.intermediates() >= 1
+
+
+def test_stability_screening_matches_the_lp(pmap):
+    """The bounds decide most checks; the stable mask is the LP's, the LP's u where it
+    ran, a feasible point's u (>= the optimum) for the stable ones the upper bound
+    decided, a lower bound (> 1) for the unstable ones."""
+    task = generate_task("combined", 1)
+    screened, workcell = _candidates(task, FAST.candidates, pmap)
+    full, _ = _candidates(task, replace(FAST.candidates, screen_stability=False), pmap)
+    np.testing.assert_array_equal(screened.stable, full.stable)
+    assert screened.counts["stability_bounds"] > 5 * screened.counts["stability_lp"]
+    ex = screened.exact & np.isfinite(screened.u)
+    np.testing.assert_allclose(screened.u[ex], full.u[ex], rtol=0, atol=1e-12)
+    s = screened.stable & ~screened.exact
+    assert s.any() and np.all(screened.u[s] >= full.u[s] - 1e-9)
+    assert np.all(screened.u[s] <= 1.0)
+    un = ~screened.stable & ~screened.exact
+    assert un.any() and np.all(screened.u[un] > 1.0)
+    assert np.all(screened.u[un] <= full.u[un] + 1e-9)
+    # The LP's optimum where a caller asks for it (the planner: its path).
+    m, n = np.nonzero(s)
+    refine_stability(screened, workcell, list(task.operations), m[:50], n[:50])
+    np.testing.assert_allclose(screened.u[m[:50], n[:50]], full.u[m[:50], n[:50]], atol=1e-8)
 
 
 def test_same_seed_same_plan(pmap):

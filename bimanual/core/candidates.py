@@ -27,13 +27,40 @@ positions. The candidates are built once per task and shared by all operations:
    operation's wrench and gravity, batched over all candidates. The stable ones form the
    operation's column of the graph (:mod:`bimanual.core.graph`).
 
+Stability screening (``CandidateParams.screen_stability``). The combined task has about
+15,000 two-arm (operation, candidate) checks, and most are far from the limit, so two
+bounds of the LP's optimum u* decide most of them without the LP:
+
+- an upper bound, the u of a feasible point: the wrenches of least norm in the
+  box-scaled variables ``W^-1 w`` that balance the board, ``sum_i A_i w_i = b``, i.e.
+  ``w = W^2 A^T (A W^2 A^T)^-1 b`` (A = [A_1, A_2] the grippers' wrench maps to the world
+  about the COM, W the box half-widths, b the load), rated by the stability module's own
+  certificate (box and joint torques); u* <= 1 - margin when it is;
+- a lower bound from the LP without its torque rows, by duality: for any direction c,
+  ``c^T b = sum_i (A_i^T c)^T w_i <= u sum_i |W A_i^T c|_1``, so
+  ``u* >= |c^T b| / sum_i |W A_i^T c|_1``; c is improved by iteratively reweighted least
+  squares on ``min sum_i |W A_i^T c|_1 s.t. c^T b = 1`` (each iterate gives a valid
+  bound; ``screen_iterations`` of them); u* > 1 - margin when it is.
+
+Measured on the combined task (seed 0): about 95% of the checks are decided by the
+bounds (5,263 of the 5,951 stable ones, 9,482 of the 9,510 unstable ones), the LP runs
+on 702, and the stability checks take about 0.2 s instead of 1.6 s. The tool's cylinder
+is checked after the bounds, only where the configuration may be stable.
+
+Only the undecided go to the LP, so the stable mask is the LP's (``tests/test_planner.py``
+compares it with the LP everywhere). Where a bound decided, ``u`` holds the bound (the
+feasible point's, with its certificate, or the lower bound, with NaN wrenches) and
+``exact`` is False; :func:`refine_stability` computes the LP where a caller needs the
+optimum (the planner: its path's configurations). An operation that no candidate resists
+gets every check, so that its best utilisation is exact.
+
 Configuration 0 is the task's initial configuration (given by the caller), which is a
 candidate like the others.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -43,6 +70,7 @@ from bimanual.core.graph import NO_GRASP, NodeSet
 from bimanual.core.grasps import Grasp, GripperModel, edge_grasp_candidates
 from bimanual.core.panda import Q_READY, TAU_MAX
 from bimanual.core.stability import check_stability_batch
+from bimanual.core.statics import GRAVITY
 from bimanual.core.tasks import BoardSpec, Operation
 
 ARMS = ("left", "right")
@@ -67,6 +95,9 @@ class CandidateParams:
         tool_radius_m, tool_height_m: the tool's keep-out cylinder above the point [m].
         unimanual: also generate one-arm candidates.
         stability_margin: a candidate is stable for an operation when u <= 1 - margin.
+        screen_stability: decide the stability of two-arm candidates by bounds where
+            they suffice, the LP elsewhere (module docstring); False: the LP everywhere.
+        screen_iterations: reweighting iterations of the lower bound.
     """
 
     board_x_m: tuple[float, ...] = (0.45, 0.55)
@@ -85,6 +116,8 @@ class CandidateParams:
     tool_height_m: float = 0.3
     unimanual: bool = True
     stability_margin: float = 0.0
+    screen_stability: bool = True
+    screen_iterations: int = 6
 
     def __post_init__(self):
         if self.ranking not in ("map", "random"):
@@ -135,10 +168,14 @@ class CandidateSet:
         grasps: the grasp list that ``g_left``/``g_right`` index (-1: no grasp).
         X_WB: (N, 4, 4) board poses; pose: (N,) index into the pose set (-1: initial).
         g_left, g_right: (N,) grasp indices; q_left, q_right: (N, 7) [rad].
-        u: (M, N) utilisation per operation (inf where the tool check fails).
+        u: (M, N) utilisation per operation (inf where the tool check fails; a bound
+            where ``exact`` is False).
         w_G: (M, N, 2, 6) certifying wrenches (NaN for a free arm); tau: (M, N, 2, 7).
-        tool_ok: (M, N) whether the tool reaches the operation's point.
+        tool_ok: (M, N) whether the tool reaches the operation's point (False, not
+            checked, where a bound proved the configuration unstable).
         stable: (M, N) ``u <= 1 - stability_margin``.
+        exact: (M, N) whether u is the LP's optimum (else a bound decided stability:
+            module docstring, "Stability screening").
         counts: how many candidates survived each stage.
     """
 
@@ -154,6 +191,7 @@ class CandidateSet:
     tau: np.ndarray
     tool_ok: np.ndarray
     stable: np.ndarray
+    exact: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=bool))
     counts: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -201,16 +239,6 @@ def _select_diverse(order: np.ndarray, p: np.ndarray, flip: np.ndarray, k: int, 
             if len(chosen) == k:
                 break
     return chosen
-
-
-def _vertical_segment_distance(S: np.ndarray, p: np.ndarray, height: float) -> np.ndarray:
-    """Distance of points S (N, K, 3) to the vertical segments from p (M, N, 3) up by
-    ``height`` [m]: (M, N, K)."""
-    dx = S[None, :, :, 0] - p[:, :, None, 0]
-    dy = S[None, :, :, 1] - p[:, :, None, 1]
-    dz = S[None, :, :, 2] - p[:, :, None, 2]
-    dz = dz - np.clip(dz, 0.0, height)
-    return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 def generate_candidates(
@@ -386,64 +414,213 @@ def _one_arm_collisions(workcell, one, poses, thickness, margin) -> np.ndarray:
 def evaluate_operations(
     cs: CandidateSet, workcell: Workcell, operations: list[Operation], params: CandidateParams
 ) -> None:
-    """Fills ``cs.tool_ok``, ``cs.u``, ``cs.w_G``, ``cs.tau`` and ``cs.stable``."""
+    """Fills ``cs.tool_ok``, ``cs.u``, ``cs.w_G``, ``cs.tau``, ``cs.exact`` and
+    ``cs.stable``.
+
+    Cheapest first: the tool's clearance from the holding TCPs, the stability bounds
+    (two-arm) and closed forms (one-arm), the tool's keep-out cylinder where the
+    configuration may be stable, the LP where the bounds did not decide and the tool
+    reaches. The result is that of every check everywhere: ``stable`` is the same, and
+    ``u`` is inf wherever the tool check fails; ``tool_ok`` is False where a bound proved
+    the configuration unstable (the cylinder is not checked there)."""
     N, M = len(cs), len(operations)
-    X_WBase = workcell.X_WBase
+    limit = 1.0 - params.stability_margin
+    wrench = np.array([op.wrench_B() for op in operations]).reshape(M, 6)
     p_B = np.array([op.point_B for op in operations]).reshape(M, 3)
     p_W = np.einsum("nij,mj->mni", cs.X_WB[:, :3, :3], p_B) + cs.X_WB[None, :, :3, 3]
-    ok = np.ones((M, N), dtype=bool)
-    for arm, g in (("left", cs.g_left), ("right", cs.g_right)):
+    clear = np.ones((M, N), dtype=bool)
+    for g, arm in ((cs.g_left, "left"), (cs.g_right, "right")):
         d = np.linalg.norm(p_W - cs.tcp_positions(arm)[None], axis=-1)
-        ok &= np.where(g[None] >= 0, np.nan_to_num(d, nan=np.inf) >= params.tool_clearance_m, True)
-    for arm, q in (("left", cs.q_left), ("right", cs.q_right)):
-        S, r, _ = arm_spheres(q, X_WBase[arm])  # (N, S, 3)
-        d = _vertical_segment_distance(S, p_W, params.tool_height_m)  # (M, N, S)
-        ok &= np.all(d >= r + params.tool_radius_m, axis=-1)
-    cs.tool_ok = ok
-
-    u = np.full((M, N), np.inf)
-    w_G = np.full((M, N, 2, 6), np.nan)
-    tau = np.full((M, N, 2, 7), np.nan)
-    wrench = np.array([op.wrench_B() for op in operations]).reshape(M, 6)
-    X_BGs = np.array([g.X_BG for g in cs.grasps])
-    X_WBase2 = workcell.X_WBase2()
+        clear &= np.where(g[None] >= 0, np.nan_to_num(d, nan=np.inf) >= params.tool_clearance_m,
+                          True)  # fmt: skip
+    cs.u = np.full((M, N), np.inf)
+    cs.w_G = np.full((M, N, 2, 6), np.nan)
+    cs.tau = np.full((M, N, 2, 7), np.nan)
+    cs.exact = np.ones((M, N), dtype=bool)
+    cs.tool_ok = np.zeros((M, N), dtype=bool)
     both = (cs.g_left >= 0) & (cs.g_right >= 0)
-    common = dict(
+
+    # Two-arm pairs: the bounds decide most; the rest (lp) waits for the tool check.
+    m2, n2 = np.nonzero(clear & both[None])
+    lp = np.ones(len(n2), dtype=bool)
+    if len(n2) and params.screen_stability:
+        ub, lb = _two_arm_bounds(cs, workcell, wrench, m2, n2, limit, params.screen_iterations)
+        stable = ub.u <= limit
+        unstable = ~stable & (lb > limit)
+        sm, sn = m2[stable], n2[stable]
+        cs.u[sm, sn], cs.w_G[sm, sn], cs.tau[sm, sn] = ub.u[stable], ub.w_G[stable], ub.tau[stable]
+        cs.u[m2[unstable], n2[unstable]] = lb[unstable]
+        cs.exact[m2[~unstable], n2[~unstable]] = False
+        cs.exact[m2[unstable], n2[unstable]] = False
+        lp = ~stable & ~unstable
+    else:
+        cs.exact[m2, n2] = False
+    # One-arm holds: a closed form.
+    for a, g, q in ((0, cs.g_left, cs.q_left), (1, cs.g_right, cs.q_right)):
+        m1, n1 = np.nonzero(clear & ((g >= 0) & ~both)[None])
+        if not len(n1):
+            continue
+        res = check_stability_batch(
+            cs.X_WB[n1],
+            np.array([cs.grasps[i].X_BG for i in g[n1]]).reshape(-1, 1, 4, 4),
+            q[n1][:, None],
+            workcell.X_WBase2()[a : a + 1],
+            operation_wrench_B=wrench[m1],
+            **_stability_common(workcell),
+        )
+        cs.u[m1, n1] = res.u
+        cs.w_G[m1, n1, a] = res.w_G[:, 0]
+        cs.tau[m1, n1, a] = res.tau[:, 0]
+    # The tool's cylinder where the configuration may be stable.
+    check = clear & ((cs.u <= limit) | ~cs.exact)
+    check[m2[~lp], n2[~lp]] &= cs.u[m2[~lp], n2[~lp]] <= limit
+    mc, nc = np.nonzero(check)
+    cs.tool_ok[mc, nc] = _tool_clear(cs, workcell, p_W[mc, nc], nc, params)
+    blocked = check & ~cs.tool_ok
+    cs.u[blocked], cs.w_G[blocked], cs.tau[blocked] = np.inf, np.nan, np.nan
+    cs.exact[blocked] = True
+    keep = cs.tool_ok[m2[lp], n2[lp]]
+    cs.counts["stability_lp"] = int(keep.sum())
+    cs.counts["stability_bounds"] = int((~lp).sum())
+    _solve_two_arm(cs, workcell, wrench, m2[lp][keep], n2[lp][keep])
+    cs.exact[m2[lp][~keep], n2[lp][~keep]] = True  # u = inf: the tool does not reach
+    cs.stable = cs.u <= limit
+    # An operation nothing resists: every check, for its exact best utilisation.
+    for m in np.flatnonzero(~cs.stable.any(axis=1)):
+        n = np.flatnonzero(clear[m] & ~cs.exact[m])
+        tool = _tool_clear(cs, workcell, p_W[m, n], n, params)
+        cs.tool_ok[m, n] = tool
+        cs.u[m, n[~tool]] = np.inf
+        cs.exact[m, n[~tool]] = True
+        refine_stability(cs, workcell, operations, np.full(n.size, m), n)
+    cs.counts["stable_per_operation"] = cs.stable.sum(axis=1).tolist()
+
+
+def _tool_clear(cs: CandidateSet, workcell: Workcell, p_W: np.ndarray, n: np.ndarray,
+                params: CandidateParams) -> np.ndarray:  # fmt: skip
+    """Whether the vertical segment of ``tool_height_m`` above each point p_W (K, 3) keeps
+    ``tool_radius_m`` from every sphere of both arms of candidate n (K,): (K,) bool."""
+    ok = np.ones(len(n), dtype=bool)
+    if not len(n):
+        return ok
+    nodes, j = np.unique(n, return_inverse=True)
+    for arm, q in (("left", cs.q_left), ("right", cs.q_right)):
+        S, r, _ = arm_spheres(q[nodes], workcell.X_WBase[arm])  # (U, S, 3)
+        lim2 = (r + params.tool_radius_m) ** 2
+        for k in range(0, len(n), 4096):
+            sl = slice(k, k + 4096)
+            d = S[j[sl]] - p_W[sl, None]
+            dz = d[..., 2] - np.clip(d[..., 2], 0.0, params.tool_height_m)
+            d2 = d[..., 0] ** 2 + d[..., 1] ** 2 + dz**2
+            ok[sl] &= np.all(d2 >= lim2, axis=-1)
+    return ok
+
+
+def refine_stability(
+    cs: CandidateSet,
+    workcell: Workcell,
+    operations: list[Operation],
+    m_idx: np.ndarray,
+    n_idx: np.ndarray,
+) -> None:
+    """The LP's optimum (u, wrenches, torques) for the (operation, candidate) pairs
+    ``(m_idx[i], n_idx[i])`` that a bound decided (``cs.exact`` False); ``cs.stable`` is
+    unchanged (the bounds are rigorous). A stable pair keeps its feasible point's
+    certificate if the LP's is not better (the IPM's u is within its tolerance of the
+    optimum, the bound's may equal it)."""
+    m_idx, n_idx = np.asarray(m_idx, dtype=int), np.asarray(n_idx, dtype=int)
+    todo = ~cs.exact[m_idx, n_idx]
+    wrench = np.array([op.wrench_B() for op in operations]).reshape(-1, 6)
+    _solve_two_arm(cs, workcell, wrench, m_idx[todo], n_idx[todo], keep_better=True)
+
+
+def _stability_common(workcell: Workcell) -> dict:
+    return dict(
         board_mass=workcell.board.mass_kg,
         gripper=workcell.gripper,
         tau_max=workcell.tau_max,
         finger_opening=float(workcell.board.size_m[2]),
     )
-    m_idx, n_idx = np.nonzero(ok & both[None])
-    if len(n_idx):
-        res = check_stability_batch(
-            cs.X_WB[n_idx],
-            np.stack([X_BGs[cs.g_left[n_idx]], X_BGs[cs.g_right[n_idx]]], axis=1),
-            np.stack([cs.q_left[n_idx], cs.q_right[n_idx]], axis=1),
-            X_WBase2,
-            operation_wrench_B=wrench[m_idx],
-            **common,
-        )
-        u[m_idx, n_idx] = res.u
-        w_G[m_idx, n_idx] = res.w_G
-        tau[m_idx, n_idx] = res.tau
-    for a, (g, q) in enumerate(((cs.g_left, cs.q_left),
-                               (cs.g_right, cs.q_right))):  # fmt: skip
-        only = (g >= 0) & ~both
-        m_idx, n_idx = np.nonzero(ok & only[None])
-        if not len(n_idx):
-            continue
-        res = check_stability_batch(
-            cs.X_WB[n_idx],
-            X_BGs[g[n_idx]][:, None],
-            q[n_idx][:, None],
-            X_WBase2[a : a + 1],
-            operation_wrench_B=wrench[m_idx],
-            **common,
-        )
-        u[m_idx, n_idx] = res.u
-        w_G[m_idx, n_idx, a] = res.w_G[:, 0]
-        tau[m_idx, n_idx, a] = res.tau[:, 0]
-    cs.u, cs.w_G, cs.tau = u, w_G, tau
-    cs.stable = u <= 1.0 - params.stability_margin
-    cs.counts["stable_per_operation"] = cs.stable.sum(axis=1).tolist()
+
+
+def _solve_two_arm(cs, workcell, wrench, m_idx, n_idx, keep_better=False) -> None:
+    """The stability LP of two-arm pairs (m_idx, n_idx) into cs (exact)."""
+    if not len(n_idx):
+        return
+    X_BGs = np.array([g.X_BG for g in cs.grasps])
+    res = check_stability_batch(
+        cs.X_WB[n_idx],
+        np.stack([X_BGs[cs.g_left[n_idx]], X_BGs[cs.g_right[n_idx]]], axis=1),
+        np.stack([cs.q_left[n_idx], cs.q_right[n_idx]], axis=1),
+        workcell.X_WBase2(),
+        operation_wrench_B=wrench[m_idx],
+        **_stability_common(workcell),
+    )
+    take = np.ones(len(n_idx), dtype=bool)
+    if keep_better:
+        take = ~(res.u > cs.u[m_idx, n_idx])
+    m, n = m_idx[take], n_idx[take]
+    cs.u[m, n], cs.w_G[m, n], cs.tau[m, n] = res.u[take], res.w_G[take], res.tau[take]
+    cs.exact[m_idx, n_idx] = True
+
+
+def _two_arm_bounds(cs, workcell, wrench, m_idx, n_idx, limit, iterations):
+    """Upper and lower bounds of the two-arm LP's optimum for the pairs (m_idx, n_idx)
+    (module docstring, "Stability screening"): the feasible point's StabilityBatchResult
+    and the lower bounds (K,)."""
+    from bimanual.core.stability import _build_problem, _certificate
+
+    common = _stability_common(workcell)
+    nodes, j = np.unique(n_idx, return_inverse=True)
+    X_BGs = np.array([g.X_BG for g in cs.grasps])
+    P = _build_problem(
+        cs.X_WB[nodes],
+        np.stack([X_BGs[cs.g_left[nodes]], X_BGs[cs.g_right[nodes]]], axis=1),
+        np.stack([cs.q_left[nodes], cs.q_right[nodes]], axis=1),
+        workcell.X_WBase2(),
+        common["board_mass"],
+        None,
+        common["gripper"],
+        common["tau_max"],
+        GRAVITY,
+        common["finger_opening"],
+    )
+    # The load b of each pair: minus the operation's wrench in the world, about the COM,
+    # plus the weight (as the stability module's equilibrium, sum_i A_i w_i = b).
+    w_B = wrench[m_idx]
+    R_WB = cs.X_WB[n_idx, :3, :3]
+    b = -np.concatenate(
+        (np.einsum("kij,kj->ki", R_WB, w_B[:, :3]), np.einsum("kij,kj->ki", R_WB, w_B[:, 3:])),
+        axis=1,
+    )
+    b[:, 5] += common["board_mass"] * GRAVITY
+    Pk = replace(P, A=P.A[j], A_inv=P.A_inv[j], b=b, T=P.T[j], g=P.g[j], R_WG=P.R_WG[j],
+                 ok=P.ok[j])  # fmt: skip
+    half = np.maximum(np.abs(P.w_min), np.abs(P.w_max))
+    # Rows W A_i^T of both grippers: (K, 12, 6).
+    Mt = np.concatenate([np.swapaxes(P.A[j, i], 1, 2) * half[None, :, None] for i in (0, 1)], 1)
+    H = np.einsum("kri,krj->kij", Mt, Mt)
+    c = np.linalg.solve(H, b[..., None])[..., 0]
+    # Upper bound: the least-norm scaled wrenches x = W^-1 w = Mt H^-1 b.
+    x = np.einsum("kri,ki->kr", Mt, c)
+    upper = _certificate(Pk, x[:, :6] * half, "bound")
+    # Lower bound: |c^T b| / |Mt c|_1 for the reweighted least-squares iterates c.
+    lower = np.zeros(len(b))
+    idx = np.flatnonzero(upper.u > limit)
+    D = np.ones((len(b), 12))
+    for it in range(iterations):
+        if not idx.size:
+            break
+        if it:
+            Hi = np.einsum("kri,kr,krj->kij", Mt[idx], D[idx], Mt[idx])
+            Hi += 1e-12 * np.trace(Hi, axis1=1, axis2=2)[:, None, None] * np.eye(6)
+            c_i = np.linalg.solve(Hi, b[idx][..., None])[..., 0]
+        else:
+            c_i = c[idx]
+        d = np.abs(np.einsum("kri,ki->kr", Mt[idx], c_i))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            val = np.abs(np.einsum("ki,ki->k", c_i, b[idx])) / d.sum(axis=1)
+        lower[idx] = np.maximum(lower[idx], np.nan_to_num(val, nan=0.0, posinf=0.0))
+        D[idx] = 1.0 / np.maximum(d, 1e-9 * d.max(axis=1, keepdims=True) + 1e-300)
+        idx = idx[lower[idx] <= limit]
+    return upper, lower

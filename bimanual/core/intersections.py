@@ -90,6 +90,34 @@ the stable cone at once: grasps nearly in line with the COM (opposite edges, one
 hanging the board, the other standing it), or, for a light board, two grasps near one
 corner (``tests/test_intersections.py``: a 1 kg board hung from its corner).
 
+Before searching an order, :func:`shared_hold_possible` checks a necessary condition that
+needs no IK: alone, each gripper must apply the weight's wrench about its TCP, which is
+linear in the direction of gravity in the board frame, so the directions both boxes
+allow form a polytope, and a shared pose needs a unit vector in it. At 2.4 kg it rejects
+about 87% of grasp pairs (the corner pair above included), each in about 1 ms instead
+of the 0.4-0.5 s of a search that finds nothing.
+
+Transition oracle
+-----------------
+A planner asks, for many regrasps, whether an intermediate exists, and most regrasps
+share the holder's grasp. :class:`HangTable` answers them in bulk for one (holder arm,
+holder grasp): a fixed set of candidate poses (:func:`hang_seeds`: the force-balance
+seeds of that grasp drawn around several level reference poses, e.g. the board at the
+centre of the planner's pose grid at eight yaws, so that the hanging board faces every
+direction) on which the checks of :func:`find_intermediate` are evaluated once, split
+by what they depend on: the holder alone (its IK and one-arm stability; no collision
+yet), each grasp the other arm lets go of (the two-arm hold, the holder alone with that
+arm parked at it), each grasp it takes (the two-arm hold). Results are cached per pose
+and grasp and computed lazily, cheapest checks first, and a take stops at the first
+block of poses where it succeeds. A regrasp g_b -> g_a is feasible at a pose where all
+three pass, which is exactly the feasibility of that pose in :func:`find_intermediate`
+with the same IK reference (``q_ref``; the table's IK runs with that reference for both
+arms): ``find_intermediate(..., seeds=table.X_WB, q_ref=...)`` returns None if and only
+if ``table.feasible(g_b, g_a)`` is False (``tests/test_intersections.py``), and seeded
+with ``table.seeds(g_b, g_a)`` it returns the same hold. Measured on the default
+workcell (392 poses): a table's holder checks take about 20 ms, a release about 10 ms,
+a take 2-7 ms, against 0.1-0.5 s per find_intermediate call.
+
 What the default workcell allows (measured): a 2.4 kg board held by its two short edges
 (the plans' initial hold) has no one-arm intermediate at all, hanging or standing, even
 with zero margins: the lower grasp needs its hand under the board, and the arm reaching
@@ -99,8 +127,10 @@ grasp is beside the hanging board).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import combinations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -816,11 +846,11 @@ def _resample(
 
 
 def _configurations(
-    ctx: HoldContext, X_WB: np.ndarray, steps: Sequence[HoldStep], q0, params
+    ctx: HoldContext, X_WB: np.ndarray, steps: Sequence[HoldStep], q0, params, q_ref=None
 ) -> list[HoldConfiguration]:
     """The steps' configurations at one pose (the evaluator's IK), each with the
     StabilityResult of its holders under gravity."""
-    ev = _Evaluator(ctx, X_WB[None], q0, q0, params)
+    ev = _Evaluator(ctx, X_WB[None], q0, q0 if q_ref is None else q_ref, params)
     ev.feasible(steps, np.ones(1, dtype=bool))
     one = np.zeros(1, dtype=int)
     out = []
@@ -898,6 +928,9 @@ def find_intermediate(
     q_start: Mapping[str, np.ndarray],
     params: IntersectionParams | None = None,
     rng: np.random.Generator | int = 0,
+    *,
+    seeds: np.ndarray | None = None,
+    q_ref: Mapping[str, np.ndarray] | None = None,
 ) -> Intersection | None:
     """A board pose where ``holder`` alone holds the board with ``holder_grasp``, near
     the start (module docstring).
@@ -915,6 +948,12 @@ def find_intermediate(
             reference; the other arm's configuration when it has no grasp before).
         params: the search's parameters.
         rng: a numpy Generator or an int seed.
+        seeds: (n, 4, 4) board poses to start from instead of the force-balance seeds
+            drawn around the start (one round, the start pose not added): e.g. the poses
+            a :class:`HangTable` found feasible. None: ``params.seed_rounds`` rounds of
+            :func:`balanced_seeds` around the start.
+        q_ref: {"left", "right"}: the IK's reference configurations (its tie-breaker,
+            :func:`bimanual.core.kinematics.best_ik`); default ``q_start``.
 
     Returns:
         The :class:`Intersection` of least displacement D found, or None when no seed
@@ -924,10 +963,16 @@ def find_intermediate(
     X0 = _check_pose(X_WB_start, "X_WB_start")
     _other(holder)
     q0 = _start_q(q_start)
+    qr = q0 if q_ref is None else _start_q(q_ref)
     gen = _rng(rng)
     steps = transition_steps(holder, holder_grasp, other_before, other_after)
+    if seeds is not None:
+        seeds = np.asarray(seeds, dtype=float).reshape(-1, 4, 4)
+        params = replace(params, seed_rounds=1)
 
-    def seeds(round_):
+    def seed_poses(round_):
+        if seeds is not None:
+            return seeds, np.zeros(seeds.shape[0], dtype=int)
         n = params.num_seeds
         X = balanced_seeds(ctx, X0, holder_grasp, n, params, gen)
         if round_ == 0:
@@ -935,14 +980,16 @@ def find_intermediate(
         return X, np.zeros(X.shape[0], dtype=int)
 
     def score(X, best_rank):
-        ev = _Evaluator(ctx, X, q0, q0, params)
+        ev = _Evaluator(ctx, X, q0, qr, params)
         ok = ev.feasible(steps, np.ones(X.shape[0], dtype=bool))
         return np.where(ok, 0, -1)
 
     def project(X, family):
         return project_to_cone(X, holder_grasp.X_BG, params.cone)
 
-    S = _resample(X0, params, gen, seeds, score, project)
+    if seeds is not None and seeds.shape[0] == 0:
+        return None
+    S = _resample(X0, params, gen, seed_poses, score, project)
     if S.g is None:
         return None
     return Intersection(
@@ -950,11 +997,219 @@ def find_intermediate(
         g=S.g,
         D=S.key[1],
         holders=(holder,),
-        configurations=_configurations(ctx, S.X, steps, q0, params),
+        configurations=_configurations(ctx, S.X, steps, q0, params, qr),
         seed_D=S.seed_D,
         iterations=S.iterations,
         evaluations=S.evaluations,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# The transition oracle: one holder grasp over a fixed set of hanging poses
+# ---------------------------------------------------------------------------------------
+
+
+def reference_poses(centre_m, yaws_rad) -> np.ndarray:
+    """Level board poses (k, 4, 4) centred at ``centre_m`` (3,) [m], one per yaw about the
+    world z axis [rad]."""
+    yaws = np.asarray(yaws_rad, dtype=float).reshape(-1)
+    X = np.tile(np.eye(4), (yaws.size, 1, 1))
+    c, s = np.cos(yaws), np.sin(yaws)
+    X[:, 0, 0], X[:, 0, 1], X[:, 1, 0], X[:, 1, 1] = c, -s, s, c
+    X[:, :3, 3] = np.asarray(centre_m, dtype=float)
+    return X
+
+
+def hang_seeds(
+    ctx: HoldContext,
+    grasp: Grasp,
+    X_WB_refs: np.ndarray,
+    n: int,
+    params: IntersectionParams,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The reference poses followed by n force-balance seeds of ``grasp``, split evenly
+    among them (:func:`balanced_seeds` around each reference): (k + n, 4, 4)."""
+    refs = np.asarray(X_WB_refs, dtype=float).reshape(-1, 4, 4)
+    counts = np.full(refs.shape[0], n // refs.shape[0])
+    counts[: n % refs.shape[0]] += 1
+    parts = [refs] + [
+        balanced_seeds(ctx, X, grasp, int(c), params, rng)
+        for X, c in zip(refs, counts, strict=True)
+        if c > 0
+    ]
+    return np.concatenate(parts)
+
+
+class HangTable:
+    """The transition oracle of one holder grasp: which regrasps of the other arm are
+    feasible at a fixed set of candidate board poses (module docstring, "Transition
+    oracle").
+
+    For holder ``holder`` keeping ``holder_grasp`` and n poses ``X_WB`` (typically
+    :func:`hang_seeds`), the checks of :func:`find_intermediate` are split by what they
+    depend on and evaluated once per pose and grasp, lazily, with shared IK:
+
+    - ``holds`` (n,): the holder alone is stable (its IK, one-arm stability);
+    - release(g_b): the two-arm hold (g_h, g_b) (IK, stability, collisions) and the
+      holder alone with the other arm parked at g_b (collisions); release(None): the
+      holder alone with the other arm at ``q_free`` (collisions);
+    - take(g_a): the two-arm hold (g_h, g_a).
+
+    A regrasp g_b -> g_a is feasible at a pose where ``holds``, release(g_b) and
+    take(g_a) all hold, which is exactly the feasibility of that pose for
+    :func:`find_intermediate` with the same IK reference ``q_ref`` (and the free arm at
+    ``q_free``). So ``find_intermediate(..., seeds=X_WB, q_ref=q_ref)`` returns None if
+    and only if :meth:`feasible` is False, and :meth:`seeds` gives the poses that
+    search can start from.
+
+    Attributes:
+        holder, other: the arm that holds alone and the one that regrasps.
+        grasp: the holder's grasp.
+        X_WB: (n, 4, 4) the candidate poses [m].
+        holds: (n,) bool, the holder alone is stable there.
+    """
+
+    def __init__(
+        self,
+        ctx: HoldContext,
+        holder: str,
+        holder_grasp: Grasp,
+        X_WB: np.ndarray,
+        q_ref: Mapping[str, np.ndarray],
+        params: IntersectionParams | None = None,
+    ):
+        self.params = IntersectionParams() if params is None else params
+        self.ctx = ctx
+        self.holder, self.other = holder, _other(holder)
+        self.grasp = holder_grasp
+        self.X_WB = np.asarray(X_WB, dtype=float).reshape(-1, 4, 4)
+        self.q_ref = _start_q(q_ref)
+        self.n = self.X_WB.shape[0]
+        self._limit = 1.0 - self.params.margin
+        self._ev = _Evaluator(ctx, self.X_WB, dict(self.q_ref), self.q_ref, self.params)
+        self._both: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._release: dict[object, np.ndarray] = {}
+        self.holds = np.zeros(self.n, dtype=bool)
+        idx = np.arange(self.n)
+        if self.n:
+            idx = idx[self._ev.ik(holder, holder_grasp, idx)]
+        if idx.size:
+            alone = HoldStep("alone", {holder: holder_grasp, self.other: None},
+                             {holder: holder_grasp, self.other: None})  # fmt: skip
+            self.holds[idx] = self._ev.stability(alone, idx) <= self._limit
+
+    def _pair(self, grasp: Grasp) -> HoldStep:
+        g = {self.holder: self.grasp, self.other: grasp}
+        return HoldStep("both", g, dict(g))
+
+    def _both_ok(self, grasp: Grasp, idx: np.ndarray) -> np.ndarray:
+        """Whether the two-arm hold (holder grasp, ``grasp``) is feasible at poses idx
+        (IK, stability, collisions; idx among ``holds``), cached per pose."""
+        val, known = self._both.setdefault(
+            grasp.id, (np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool))
+        )
+        todo = idx[~known[idx]]
+        if todo.size:
+            ev, step = self._ev, self._pair(grasp)
+            alive = todo[ev.ik(self.other, grasp, todo)]
+            if alive.size:
+                lp = ev.two_arm_bound(step, alive) > self._limit
+                if lp.any():
+                    stable = np.ones(alive.size, dtype=bool)
+                    stable[lp] = ev.stability(step, alive[lp]) <= self._limit
+                    alive = alive[stable]
+            if alive.size:
+                alive = alive[~ev.collides(step, alive)]
+            val[alive] = True
+            known[todo] = True
+        return val[idx]
+
+    def release(self, other_before: Grasp | None, q_free=None) -> np.ndarray:
+        """(n,) bool: poses where the holder holds alone after the other arm lets go of
+        ``other_before`` (None: the other arm holds nothing and stays at ``q_free``
+        (7,) [rad], default its IK reference ``q_ref[other]``)."""
+        if other_before is None:
+            q = self.q_ref[self.other] if q_free is None else np.asarray(q_free, float)
+            key = ("free", q.tobytes())
+        else:
+            key = other_before.id
+        if key in self._release:
+            return self._release[key]
+        out = np.zeros(self.n, dtype=bool)
+        idx = np.flatnonzero(self.holds)
+        h, o = self.holder, self.other
+        if other_before is None:
+            ev = copy.copy(self._ev)  # shares the IK; the free arm elsewhere
+            ev.q_fixed = {h: self.q_ref[h], o: q}
+            step = HoldStep("alone", {h: self.grasp, o: None}, {h: self.grasp, o: None})
+        else:
+            ev = self._ev
+            idx = idx[self._both_ok(other_before, idx)]
+            step = HoldStep("alone", {h: self.grasp, o: None},
+                            {h: self.grasp, o: other_before}, parked=(o,))  # fmt: skip
+        if idx.size:
+            out[idx[~ev.collides(step, idx)]] = True
+        self._release[key] = out
+        return out
+
+    def take(self, other_after: Grasp | None, among: np.ndarray, first: bool = False):
+        """(n,) bool: the poses of ``among`` (bool (n,)) where the other arm can take
+        ``other_after`` (None: it takes nothing, every pose of ``among``). With
+        ``first``, poses are checked in blocks of ``params.batch`` until one is found
+        (the others stay False)."""
+        among = np.asarray(among, dtype=bool)
+        if other_after is None:
+            return among.copy()
+        out = np.zeros(self.n, dtype=bool)
+        idx = np.flatnonzero(among)
+        block = self.params.batch if first else max(idx.size, 1)
+        for k in range(0, idx.size, block):
+            sub = idx[k : k + block]
+            out[sub] = self._both_ok(other_after, sub)
+            if first and out[sub].any():
+                break
+        return out
+
+    def feasible(self, other_before: Grasp | None, other_after: Grasp | None, q_free=None):
+        """Whether some pose supports the regrasp ``other_before`` -> ``other_after``."""
+        return bool(self.take(other_after, self.release(other_before, q_free), True).any())
+
+    def seeds(self, other_before: Grasp | None, other_after: Grasp | None, q_free=None):
+        """(k, 4, 4) every pose that supports the regrasp (empty if none)."""
+        return self.X_WB[self.take(other_after, self.release(other_before, q_free))]
+
+
+def shared_hold_possible(ctx: HoldContext, grasp_1: Grasp, grasp_2: Grasp, margin: float) -> bool:
+    """A necessary condition for a board pose where each of two grasps alone holds the
+    board against gravity (module docstring, MTC).
+
+    Alone, gripper i must apply the weight's wrench about its TCP: with d the unit
+    direction of gravity in the board frame and c_i the TCP-to-COM vector,
+    ``m_i = m g R_GiB (c_i x d)`` and ``f_i = -m g R_GiB d`` in G_i, each component
+    within ``(1 - margin)`` of its box limit. These are 12 pairs of linear inequalities
+    on d, a bounded convex polytope symmetric about 0; a unit d satisfying them exists
+    only if its farthest vertex from 0 lies at distance >= 1. (The joint torque limits
+    only shrink the set further.)
+    """
+    w_min, w_max = ctx.gripper.wrench_box()
+    lim = (1.0 - margin) * np.minimum(np.abs(w_min), np.abs(w_max)) / (ctx.board.mass_kg * ctx.g)
+    rows, rhs = [], []
+    for grasp in (grasp_1, grasp_2):
+        R_GB = grasp.X_BG[:3, :3].T
+        c = -grasp.X_BG[:3, 3]
+        cx = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+        rows += [R_GB @ cx, R_GB]
+        rhs += [lim[:3], lim[3:]]
+    A = np.concatenate(rows)  # |A d| <= b, component-wise
+    b = np.concatenate(rhs)
+    A2, b2 = np.concatenate((A, -A)), np.concatenate((b, b))
+    idx = np.array(list(combinations(range(A2.shape[0]), 3)))
+    M = A2[idx]
+    ok = np.abs(np.linalg.det(M)) > 1e-12
+    d = np.linalg.solve(M[ok], b2[idx[ok]][..., None])[..., 0]
+    inside = np.all(d @ A2.T <= b2 + 1e-9, axis=1)
+    return bool(inside.any() and np.linalg.norm(d[inside], axis=1).max() >= 1.0 - 1e-9)
 
 
 def shared_transition_steps(
@@ -1016,6 +1271,8 @@ def find_shared_intermediate(
         uni = (steps[1], steps[3])  # the unimanual holds: other with its old grasp, first
         grasps = (dict(zip(ARMS, before, strict=True))[other],
                   dict(zip(ARMS, after, strict=True))[first])  # fmt: skip
+        if not shared_hold_possible(ctx, grasps[0], grasps[1], params.margin):
+            continue
 
         def seeds(round_, grasps=grasps):
             n = params.num_seeds

@@ -1,7 +1,7 @@
 """Our planner (paper Alg. 1, lines 2-9): candidates ranked by the motion performance map,
-the fewest-regrasp path through the stable configuration graph, stable intersections
-(one-arm intermediate holds by directional gradient resampling) and the Multi-Grasp
-Transition Check.
+the fewest-regrasp path through the stable configuration graph whose regrasps can all be
+carried out, stable intersections (one-arm intermediate holds by directional gradient
+resampling) and the Multi-Grasp Transition Check.
 
 Pipeline (:func:`plan_task`):
 
@@ -10,22 +10,85 @@ Pipeline (:func:`plan_task`):
    edge, the right arm on the near long edge), each arm's joints from the analytical IK.
    The first operation's regrasps are counted from it (paper Eqs. 10-11).
 2. Candidates and their stability per operation (:mod:`bimanual.core.candidates`).
-3. The graph search (:func:`bimanual.core.graph.shortest_path`; online mode:
-   :func:`bimanual.core.graph.greedy_path`, operations revealed one at a time).
+3. The search (below): the path of fewest regrasps, ties broken by motion, among the
+   paths whose every regrasp has a one-arm intermediate.
 4. Transitions between consecutive configurations of the path: the same grasps ->
    ``carry``; one arm regrasps -> a one-arm intermediate hold of the other arm
-   (:func:`bimanual.core.intersections.find_intermediate`): carry there, release, reach,
-   grasp, carry on; both arms regrasp -> one shared intermediate where each arm in turn
-   holds alone (MTC, :func:`bimanual.core.intersections.find_shared_intermediate`),
-   falling back to two single intermediates. A transition for which no intermediate is
-   found removes the target configuration from its column and the search is repeated
-   (at most ``max_replans`` times).
+   (:func:`bimanual.core.intersections.find_intermediate`, started from the poses the
+   oracle found feasible): carry there, release, reach, grasp, carry on; both arms
+   regrasp -> one shared intermediate where each arm in turn holds alone (MTC,
+   :func:`bimanual.core.intersections.find_shared_intermediate`), otherwise two single
+   intermediates in an order the oracle found feasible.
 5. Every configuration gets its stability certificate(s), and segments their durations:
    a motion takes ``max(min_motion_s, distance / speed)``; fingers ``gripper_s``.
 
+The search
+----------
+Columns are the operations' stable candidates; moving from node u to node v costs
+``REGRASP_WEIGHT * r(u, v) + m(u, v)``, the regrasp count and motion cost of
+:mod:`bimanual.core.graph`, so the path has the fewest regrasps and, among those, the
+least motion. Whether a regrasp can be done is decided by the *transition oracle*
+(:class:`bimanual.core.intersections.HangTable`): per (holder arm, holder grasp), one
+fixed set of force-balanced hanging poses (``table_seeds`` seeds drawn around
+``table_yaws`` level reference poses at the centre of the candidates' pose grid), on which
+it is evaluated once, lazily and batched, which grasps the other arm can let go of and
+take while the holder holds alone. A transition u -> v where one arm keeps grasp g_h and
+the other goes from g_b to g_a is feasible when some pose of that set supports
+(g_h; g_b -> g_a); with both arms changing, when one of the two orders of two such
+single regrasps is. Feasibility depends on the grasps only (the intermediate is not tied
+to the source pose: the board is carried there and back), so one answer decides every
+pair of nodes with those grasps, and a holder grasp that cannot hold alone, or a grasp it
+cannot let go of, decides every regrasp that needs it at once.
+
+The search is a dynamic program over the columns with exact pairwise costs (columns hold
+a few hundred nodes, so each column pair is one dense cost matrix) in which undecided
+transitions count as feasible (lazy evaluation of the edges, as in LazySP). After each
+solve, the transitions of the path that the oracle has not decided yet are decided; the
+program is solved again until its path uses only transitions known to be feasible (at
+most ``max_replans`` repeats). It runs backwards (cost-to-go per node) and only the
+columns touched by the new decisions, and the ones before them whose cost-to-go
+changes, are solved again. Only transitions the oracle proved infeasible are ever
+excluded, so the result has the fewest regrasps of all paths whose regrasps the oracle
+accepts. Then each regrasp's intermediate is found with
+:func:`~bimanual.core.intersections.find_intermediate` from the source pose, seeded with
+the oracle's feasible poses (so it always succeeds) and resampled towards the source
+(least displacement D). The IK of the oracle and of these searches takes the parked arm
+(:data:`PARK`) as its tie-breaking reference for both arms, as the candidates' IK does.
+A double regrasp first tries MTC (gated by
+:func:`~bimanual.core.intersections.shared_hold_possible`), else two single
+intermediates in a feasible order.
+
+Why not the hub graph of :func:`bimanual.core.graph.shortest_path`: its hubs join every
+node of a column to every node of the next, so a transition cannot be removed without
+removing its nodes, and building it took about 0.6 s per search on the combined task (the
+cost matrices here: about 0.2 s once, then a few to tens of ms per search). Removing nodes
+instead of transitions also cut off paths that reach them from elsewhere (the combined
+task of seed 2 had no plan that way), and tying intermediates to the source pose's
+neighbourhood missed regrasps that a hang at another yaw allows.
+
+Measured (``benchmarks/bench_planner.py``, default map cached, 2 cores shared with other
+jobs, so ranges): the combined task, seeds 0-9, plans in 0.7-1.9 s (median 1.2 s) on a
+lightly loaded machine and 1.8-3.6 s (median 2.3 s) on a busy one, with 2-4 regrasps and
+0-9 repeated searches; candidates take 0.3-0.5 s of it (the stability screening of
+:mod:`bimanual.core.candidates` saves about 1.5 s), the intermediates' resampling 0.2-0.4
+s each. Drilling seeds 0-4 and cutting seeds 1-4: 1-4 s. The hardest task seen, cutting
+seed 0 (23 cuts, 5 regrasps: two double regrasps and a single one), needs about 530
+searches and about 1,200 oracle decisions, 15-25 s.
+
+Online mode (``online=True``): operations revealed one at a time; at each, keep the
+current configuration if it is stable, else move to the cheapest stable one (fewest
+regrasps, then motion) whose transition the oracle accepts.
+
 Planning time (``stats.planning_time_s``) is measured from the task to the plan, with the
 performance map loaded from its cache (its load time is included; building it, if not
-cached, is reported separately as ``stats.map_build_s``).
+cached, is reported separately as ``stats.map_build_s``). Its parts: ``candidate_time_s``,
+``search_time_s`` (cost matrices and dynamic programs), ``oracle_time_s`` (tables and
+decisions), ``intermediate_time_s`` (the path's certificates, the intersection searches,
+MTC and the segments). Other statistics: ``replans`` (searches repeated),
+``oracle_tables``, ``regrasps_decided`` (single regrasps decided, one by one or all those
+of an impossible holder or release at once), ``pruned`` (what the oracle ruled out, by
+grasp ids: ``holders`` [arm, grasp] that cannot hold alone, ``releases`` [arm, grasp,
+released grasp], ``regrasps`` [arm, grasp, released grasp, taken grasp]).
 """
 
 from __future__ import annotations
@@ -35,11 +98,18 @@ import zlib
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 from bimanual.core import kinematics
-from bimanual.core.candidates import CandidateParams, CandidateSet, Workcell, generate_candidates
+from bimanual.core.candidates import (
+    CandidateParams,
+    CandidateSet,
+    Workcell,
+    generate_candidates,
+    refine_stability,
+)
 from bimanual.core.collision import WorkcellCollisionModel
-from bimanual.core.graph import NoPathError, greedy_path, shortest_path
+from bimanual.core.graph import REGRASP_WEIGHT, ROTATION_WEIGHT
 from bimanual.core.grasps import Grasp, GripperModel, edge_grasp
 from bimanual.core.panda import Q_READY
 from bimanual.core.plan import (
@@ -55,6 +125,7 @@ from bimanual.core.tasks import Task
 from bimanual.planners import NoPlanError, PlannerError
 
 PARK = Q_READY  # where a free arm waits [rad]
+Q_REF = {"left": PARK, "right": PARK}  # the IK's tie-breaking reference of intermediates
 # The initial hold, (edge, s [m], flip) per arm: the left arm at the middle of the short
 # edge facing it, the right arm on the long edge nearest the robots, 0.12 m to its side.
 # A hold by the two short edges would be a dead end: no one-arm intermediate exists from
@@ -73,7 +144,9 @@ class PlannerParams:
             (:class:`bimanual.core.intersections.IntersectionParams`; None: defaults).
         map_params: the performance map's build parameters (None: the default map).
         mtc: use the Multi-Grasp Transition Check when both arms regrasp.
-        max_replans: graph searches repeated after a transition without intermediate.
+        max_replans: searches repeated after the oracle rejected transitions of a path.
+        table_seeds: force-balanced poses per holder grasp of the transition oracle.
+        table_yaws: level reference poses (evenly spaced yaws) they are drawn around.
         carry_speed_m_s, carry_rot_speed_rad_s: nominal board speeds of a carry.
         reach_speed_m_s: nominal TCP speed of a reach.
         min_motion_s: shortest motion [s].
@@ -84,12 +157,20 @@ class PlannerParams:
     intersections: object | None = None
     map_params: object | None = None
     mtc: bool = True
-    max_replans: int = 20
+    max_replans: int = 1000
+    table_seeds: int = 384
+    table_yaws: int = 8
     carry_speed_m_s: float = 0.1
     carry_rot_speed_rad_s: float = 0.4
     reach_speed_m_s: float = 0.15
     min_motion_s: float = 1.5
     gripper_s: float = 0.5
+
+    def __post_init__(self):
+        if self.max_replans < 0 or self.table_seeds < 1 or self.table_yaws < 1:
+            raise PlannerError(
+                "PlannerParams: max_replans must be >= 0, table_seeds and table_yaws >= 1"
+            )
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -183,6 +264,379 @@ def _candidate_certificate(cs: CandidateSet, m: int, n: int, op_id: str) -> Cert
     return Certificate(op_id, float(cs.u[m, n]), w_G, tau)
 
 
+# The transition oracle -------------------------------------------------------------------
+
+_UNKNOWN, _FEASIBLE, _INFEASIBLE = 0, 1, 2  # statuses of a transition
+
+
+class _Oracle:
+    """The intersection searches of one planning run: the transition oracle's tables (one
+    :class:`~bimanual.core.intersections.HangTable` per holder arm and grasp, built on
+    first use), its memoised answers, and the intermediates, cached by their inputs.
+    Each table and search draws from its own generator, seeded by the run's seed and its
+    inputs, so a result does not depend on the order of the queries."""
+
+    def __init__(self, ctx, params, seed: int, grasps: list[Grasp], refs: np.ndarray,
+                 table_seeds: int):  # fmt: skip
+        self.ctx, self.params, self.seed = ctx, params, int(seed)
+        self.grasps = grasps
+        self.refs = refs
+        self.table_seeds = int(table_seeds)
+        self.tables: dict[tuple[str, int], object] = {}
+        self.cache: dict[str, object] = {}
+        self.time_s = 0.0
+        # status[arm, g_h + 1, g_b + 1, g_a + 1] of single regrasps (index 0: no grasp);
+        # a holder without a grasp holds nothing.
+        B = len(grasps) + 1
+        self.status = np.full((2, B, B, B), _UNKNOWN, dtype=np.int8)
+        self.status[:, 0] = _INFEASIBLE
+        # Decisions so far, (arm index, holder grasp + 1, released grasp + 1 or None for
+        # all): what the search must update.
+        self.changes: list[tuple[int, int, int | None]] = []
+        self.dead_holders: list[tuple[str, int]] = []
+        self.dead_releases: list[tuple[str, int, int]] = []
+        self.dead_takes: list[tuple[str, int, int, int]] = []
+
+    def _rng(self, key: str) -> np.random.Generator:
+        return np.random.default_rng([self.seed, zlib.crc32(key.encode())])
+
+    def grasp(self, index: int) -> Grasp | None:
+        return None if index < 0 else self.grasps[index]
+
+    def table(self, holder: str, index: int):
+        from bimanual.core.intersections import HangTable, hang_seeds
+
+        key = (holder, int(index))
+        if key not in self.tables:
+            g = self.grasps[index]
+            X = hang_seeds(self.ctx, g, self.refs, self.table_seeds, self.params,
+                           self._rng(f"table:{holder}|{g.id}"))  # fmt: skip
+            self.tables[key] = HangTable(self.ctx, holder, g, X, Q_REF, self.params)
+        return self.tables[key]
+
+    def single_ok(self, holder: str, g_h: int, g_b: int, g_a: int) -> bool:
+        """Whether ``holder`` keeping grasp g_h can hold alone while the other arm goes
+        from g_b to g_a (grasp indices, -1: none). A holder that cannot hold alone at
+        any pose, or a grasp that cannot be let go of, settles every regrasp that needs
+        it at once."""
+        a = ARMS.index(holder)
+        st = self.status[a, g_h + 1, g_b + 1, g_a + 1]
+        if st != _UNKNOWN:
+            return st == _FEASIBLE
+        t = time.perf_counter()
+        table = self.table(holder, g_h)
+        if not table.holds.any():
+            self.status[a, g_h + 1] = _INFEASIBLE
+            self.dead_holders.append((holder, int(g_h)))
+            self.changes.append((a, g_h + 1, None))
+        elif not table.release(self.grasp(g_b), PARK).any():
+            self.status[a, g_h + 1, g_b + 1] = _INFEASIBLE
+            self.dead_releases.append((holder, int(g_h), int(g_b)))
+            self.changes.append((a, g_h + 1, g_b + 1))
+        elif g_b < 0 and g_a < 0:
+            self.status[a, g_h + 1, 0, 0] = _INFEASIBLE  # no regrasp at all
+        else:
+            ok = table.feasible(self.grasp(g_b), self.grasp(g_a), PARK)
+            self.status[a, g_h + 1, g_b + 1, g_a + 1] = _FEASIBLE if ok else _INFEASIBLE
+            self.changes.append((a, g_h + 1, g_b + 1))
+            if not ok:
+                self.dead_takes.append((holder, int(g_h), int(g_b), int(g_a)))
+        self.time_s += time.perf_counter() - t
+        return self.status[a, g_h + 1, g_b + 1, g_a + 1] == _FEASIBLE
+
+    def checked(self) -> int:
+        """Single regrasps (holder arm and grasp, released grasp, taken grasp) decided so
+        far, one by one or all at once by a holder or a release that is impossible."""
+        return int(np.count_nonzero(self.status[:, 1:]))
+
+    def double_order(self, gl: int, gr: int, gl2: int, gr2: int) -> str | None:
+        """The arm that can regrasp first when (gl, gr) -> (gl2, gr2) by two single
+        regrasps ("right" preferred), or None."""
+        if self.single_ok("left", gl, gr, gr2) and self.single_ok("right", gr2, gl, gl2):
+            return "right"
+        if self.single_ok("right", gr, gl, gl2) and self.single_ok("left", gl2, gr, gr2):
+            return "left"
+        return None
+
+    @staticmethod
+    def _key(kind, X_WB, *grasps) -> str:
+        ids = ",".join("-" if g is None else g.id for g in grasps)
+        return f"{kind}|{np.round(X_WB, 9).tobytes().hex()}|{ids}"
+
+    def single(self, X_WB, holder, g_holder: Grasp, before, after, q):
+        """The intermediate of one regrasp from the board pose X_WB (None if none)."""
+        from bimanual.core.intersections import find_intermediate
+
+        key = self._key(f"single:{holder}", X_WB, g_holder, before, after)
+        if key not in self.cache:
+            index = {g.id: i for i, g in enumerate(self.grasps)}
+            table = self.table(holder, index[g_holder.id])
+            seeds = table.seeds(before, after, PARK)
+            self.cache[key] = find_intermediate(
+                self.ctx, X_WB, holder, g_holder, before, after, q, self.params,
+                self._rng(key), seeds=seeds, q_ref=Q_REF,
+            )  # fmt: skip
+        return self.cache[key]
+
+    def shared(self, X_WB, before, after, q):
+        from bimanual.core.intersections import find_shared_intermediate
+
+        key = self._key("shared", X_WB, *before, *after)
+        if key not in self.cache:
+            self.cache[key] = find_shared_intermediate(self.ctx, X_WB, before, after, q,
+                                                       self.params, self._rng(key))  # fmt: skip
+        return self.cache[key]
+
+
+# The search ------------------------------------------------------------------------------
+
+
+class _Unreachable(Exception):
+    def __init__(self, column: int):
+        self.column = column
+
+
+def _motion_matrix(arrays, u: np.ndarray, v: np.ndarray, rho: float) -> np.ndarray:
+    """m(u, v) of :func:`bimanual.core.graph.motion_cost` for all pairs of node lists u
+    and v: (len(u), len(v)) [m]; ``arrays`` from :func:`_motion_arrays`."""
+    p, R, tcp, holds = arrays
+    cos = 0.5 * (np.einsum("pk,qk->pq", R[u], R[v]) - 1.0)
+    m = cdist(p[u], p[v]) + rho * np.arccos(np.clip(cos, -1.0, 1.0))
+    for a in range(2):
+        both = holds[a][u][:, None] & holds[a][v][None, :]
+        m += np.where(both, cdist(tcp[a][u], tcp[a][v]), 0.0)
+    return m
+
+
+def _motion_arrays(cs: CandidateSet):
+    """Board positions (N, 3), rotations (N, 9), TCP positions and whether each arm holds."""
+    tcp = [np.nan_to_num(cs.tcp_positions(a)) for a in ARMS]
+    return (
+        cs.X_WB[:, :3, 3],
+        cs.X_WB[:, :3, :3].reshape(-1, 9),
+        tcp,
+        (cs.g_left >= 0, cs.g_right >= 0),
+    )
+
+
+def _and3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Three-valued AND of statuses (unknown, feasible, infeasible)."""
+    out = np.where((x == _FEASIBLE) & (y == _FEASIBLE), _FEASIBLE, _UNKNOWN)
+    return np.where((x == _INFEASIBLE) | (y == _INFEASIBLE), _INFEASIBLE, out).astype(np.int8)
+
+
+class _Layers:
+    """The columns, their pairwise transition costs and the transitions' feasibility.
+
+    A transition's feasibility depends on the grasps only, so it is kept per pair of
+    grasp pairs (the source's, the target's; an *entry*) and spread to the nodes by index
+    arrays: per column, the grasps before (gl, gr) and after (gl2, gr2) of every entry
+    and its regrasp count r. With one arm keeping its grasp, it is the oracle's single
+    regrasp; with both changing, one of the two orders of two single regrasps (right
+    first: left holds gl while right goes gr -> gr2, then right holds gr2 while left
+    goes gl -> gl2; left first likewise).
+
+    Costs: ``REGRASP_WEIGHT r + m``, inf for a transition the oracle ruled out; an
+    undecided one counts as feasible.
+
+    The dynamic program runs backwards (cost-to-go per node), so that when the oracle
+    decides transitions of some columns, only those columns and the ones before them
+    are solved again. A decision (holder arm, holder grasp, released grasp) touches the
+    entries that use it, found by sorted keys per role."""
+
+    # Roles of a single regrasp in an entry: (holder arm, holder grasp, released grasp),
+    # as rows of G: left keeps gl (releases gr); right keeps gr (releases gl); right
+    # holds its new gr2 (releases gl); left holds its new gl2 (releases gr).
+    _ROLES = ((0, 0, 1), (1, 1, 0), (1, 3, 0), (0, 2, 1))
+
+    def __init__(self, cs: CandidateSet, stable: np.ndarray, initial: int = 0,
+                 rho: float = ROTATION_WEIGHT):  # fmt: skip
+        self.cols = [np.flatnonzero(row) for row in stable]
+        self.initial = int(initial)
+        M = len(self.cols)
+        B = self.B = len(cs.grasps) + 1
+        pair = (cs.g_left + 1) * B + (cs.g_right + 1)
+        upairs, pid = np.unique(pair, return_inverse=True)
+        gl, gr = upairs // B, upairs % B  # grasp index + 1
+        self.iu, self.iv, self.C, self.G, self.r, self.shape = [], [], [], [], [], []
+        self.rows_of, self.roles = [], []
+        arrays = _motion_arrays(cs)
+        for h, col in enumerate(self.cols):
+            prev = np.array([self.initial]) if h == 0 else self.cols[h - 1]
+            pu, iu = np.unique(pid[prev], return_inverse=True)
+            pv, iv = np.unique(pid[col], return_inverse=True)
+            grid = np.broadcast_arrays(gl[pu][:, None], gr[pu][:, None], gl[pv][None], gr[pv][None])
+            G = np.stack(grid).reshape(4, -1).astype(np.int64)  # gl, gr, gl2, gr2 (+1)
+            r = (G[0] != G[2]).astype(np.int8) + (G[1] != G[3]).astype(np.int8)
+            self.C.append(REGRASP_WEIGHT * r.reshape(len(pu), len(pv))[iu][:, iv]
+                          + _motion_matrix(arrays, prev, col, rho))  # fmt: skip
+            self.iu.append(iu)
+            self.iv.append(iv)
+            self.G.append(G)
+            self.r.append(r)
+            self.shape.append((len(pu), len(pv)))
+            self.rows_of.append([np.flatnonzero(iu == k) for k in range(len(pu))])
+            roles = []
+            for arm, gh, gb in self._ROLES:
+                use = r > 0 if gh < 2 else r == 2
+                e = np.flatnonzero(use)
+                key = G[gh][e] * B + G[gb][e]
+                order = np.argsort(key, kind="stable")
+                roles.append((arm, key[order], e[order]))
+            self.roles.append(roles)
+        self._st: list[np.ndarray | None] = [None] * M
+        self._cost: list[np.ndarray | None] = [None] * M
+        self._ctg: list[np.ndarray | None] = [None] * M  # cost-to-go of column h's rows
+        self._arg: list[np.ndarray | None] = [None] * M
+        self._seen = 0  # oracle decisions already applied
+        self.solves = 0
+
+    def _status(self, h: int, S: np.ndarray, e) -> np.ndarray:
+        """Statuses of column h's entries e (feasible for no regrasp)."""
+        gl, gr, gl2, gr2 = (g[e] for g in self.G[h])
+        r = self.r[h][e]
+        left = S[0, gl, gr, gr2]  # the left arm keeps gl (when gl == gl2)
+        right = S[1, gr, gl, gl2]
+        first_r = _and3(left, S[1, gr2, gl, gl2])
+        first_l = _and3(right, S[0, gl2, gr, gr2])
+        double = np.where((first_r == _FEASIBLE) | (first_l == _FEASIBLE), _FEASIBLE, _UNKNOWN)
+        double = np.where((first_r == _INFEASIBLE) & (first_l == _INFEASIBLE), _INFEASIBLE,
+                          double)  # fmt: skip
+        single = np.where(gl == gl2, left, right)
+        return np.where(r == 0, _FEASIBLE, np.where(r == 2, double, single)).astype(np.int8)
+
+    @staticmethod
+    def _penalty(st: np.ndarray) -> np.ndarray:
+        return np.where(st == _INFEASIBLE, np.inf, 0.0)
+
+    def _update(self, oracle: _Oracle) -> set[int]:
+        """Applies the oracle's new decisions to the columns' costs; returns the columns
+        whose costs changed."""
+        changes = oracle.changes[self._seen :]
+        self._seen = len(oracle.changes)
+        S, B, changed = oracle.status, self.B, set()
+        for h in range(len(self.cols)):
+            if self._st[h] is None:
+                self._st[h] = self._status(h, S, np.arange(self.G[h].shape[1]))
+                pen = self._penalty(self._st[h]).reshape(self.shape[h])
+                self._cost[h] = self.C[h] + pen[self.iu[h]][:, self.iv[h]]
+                changed.add(h)
+                continue
+            hit = []
+            for arm, keys, e in self.roles[h]:
+                for a, g, b in changes:
+                    if a != arm:
+                        continue
+                    lo, hi = (g * B + b, g * B + b + 1) if b is not None else (g * B, g * B + B)
+                    i0, i1 = np.searchsorted(keys, (lo, hi))
+                    if i1 > i0:
+                        hit.append(e[i0:i1])
+            if not hit:
+                continue
+            e = np.unique(np.concatenate(hit))
+            st = self._status(h, S, e)
+            moved = st != self._st[h][e]
+            if not (moved & (st == _INFEASIBLE)).any():
+                self._st[h][e] = st
+                continue
+            self._st[h][e] = st
+            # Recompute the node rows of the source pairs whose entries changed.
+            pen = self._penalty(self._st[h]).reshape(self.shape[h])
+            rows = np.concatenate(
+                [self.rows_of[h][k] for k in np.unique(e[moved] // self.shape[h][1])]
+            )
+            self._cost[h][rows] = self.C[h][rows] + pen[self.iu[h][rows]][:, self.iv[h]]
+            changed.add(h)
+        return changed
+
+    def cost(self, h: int, oracle: _Oracle) -> np.ndarray:
+        """Column h's node-level costs (class docstring)."""
+        self._update(oracle)
+        return self._cost[h]
+
+    def _resolve_entry(self, h: int, k: int, oracle: _Oracle) -> bool:
+        gl, gr, gl2, gr2 = (int(g[k]) - 1 for g in self.G[h])
+        if gl == gl2 and gr == gr2:
+            return True
+        if gl == gl2:
+            return oracle.single_ok("left", gl, gr, gr2)
+        if gr == gr2:
+            return oracle.single_ok("right", gr, gl, gl2)
+        return oracle.double_order(gl, gr, gl2, gr2) is not None
+
+    def entry(self, h: int, i: int, j: int) -> int:
+        """The entry of the move from row i of column h's predecessor to node j."""
+        return int(self.iu[h][i] * self.shape[h][1] + self.iv[h][j])
+
+    def resolve(self, h: int, i: int, j: int, oracle: _Oracle) -> bool:
+        """Decides the move from row i of column h's predecessor to node j of column h
+        with the oracle."""
+        return self._resolve_entry(h, self.entry(h, i, j), oracle)
+
+    def solve(self, oracle: _Oracle) -> list[int]:
+        """The cheapest path (dynamic program): per column, the position of its node."""
+        self.solves += 1
+        M = len(self.cols)
+        changed = self._update(oracle)
+        later = False  # whether the cost-to-go of the next column changed
+        for h in range(max(changed, default=-1), -1, -1):
+            if h not in changed and not later:
+                continue
+            nxt = self._ctg[h + 1] if h + 1 < M else np.zeros(len(self.cols[h]))
+            tot = self._cost[h] + nxt[None, :]
+            arg = np.argmin(tot, axis=1)
+            ctg = tot[np.arange(tot.shape[0]), arg]
+            later = self._ctg[h] is None or not np.array_equal(ctg, self._ctg[h])
+            self._arg[h], self._ctg[h] = arg, ctg
+        if not np.isfinite(self._ctg[0][0]):
+            raise _Unreachable(self._unreachable())
+        i, pos = 0, []
+        for h in range(M):
+            i = int(self._arg[h][i])
+            pos.append(i)
+        return pos
+
+    def _unreachable(self) -> int:
+        """The first column that no path from the initial configuration reaches."""
+        reach = np.ones(1, dtype=bool)
+        for h in range(len(self.cols)):
+            reach = np.isfinite(self._cost[h][reach]).any(axis=0)
+            if not reach.any():
+                return h
+        return len(self.cols) - 1
+
+    def greedy(self, oracle: _Oracle) -> list[int]:
+        """Online mode: per column, stay if stable, else the cheapest move (fewest
+        regrasps, then motion) the oracle accepts."""
+        self.solves += 1
+        i, pos = 0, []
+        for h in range(len(self.cols)):
+            self._update(oracle)
+            cost = self.C[h][i] + np.where(np.isinf(self._cost[h][i]), np.inf, 0.0)
+            chosen = None
+            for j in np.argsort(cost, kind="stable"):
+                if not np.isfinite(cost[j]):
+                    break
+                if self.resolve(h, i, int(j), oracle):
+                    chosen = int(j)
+                    break
+            if chosen is None:
+                raise _Unreachable(h)
+            i = chosen
+            pos.append(i)
+        return pos
+
+    def nodes(self, pos: list[int]) -> list[int]:
+        return [int(col[p]) for col, p in zip(self.cols, pos, strict=True)]
+
+    def regrasps(self, pos: list[int]) -> int:
+        r, i = 0, 0
+        for h, j in enumerate(pos):
+            r += int(self.r[h][self.entry(h, i, j)])
+            i = j
+        return r
+
+
 # Transitions -----------------------------------------------------------------------------
 
 
@@ -244,7 +698,7 @@ class _Builder:
             for a in free:
                 q[a] = config.q[a]
             self.add("reach", Configuration(cur.X_WB, dict(cur.grasp), q),
-                     intermediate=cur_intermediate(self))  # fmt: skip
+                     intermediate=bool(getattr(cur, "intermediate", False)))  # fmt: skip
         self.add("carry", config, intermediate=intermediate)
 
     def release(self, arm: str, intermediate: bool) -> None:
@@ -267,17 +721,8 @@ class _Builder:
             self.add("grasp", Configuration(cur.X_WB, g, q), intermediate=intermediate)
 
 
-def cur_intermediate(builder: _Builder) -> bool:
-    return bool(getattr(builder.current, "intermediate", False))
-
-
 def _arm_grasp(g: Grasp | None) -> ArmGrasp | None:
     return None if g is None else ArmGrasp(g.id, g.X_BG)
-
-
-def _grasp_of(config: Configuration, arm: str, grasps: dict[str, Grasp]) -> Grasp | None:
-    g = config.grasp[arm]
-    return None if g is None else grasps[g.id]
 
 
 def _other(arm: str) -> str:
@@ -288,75 +733,19 @@ class TransitionFailed(Exception):
     pass
 
 
-class _Intersections:
-    """The intersection searches of one planning run, cached by their inputs. Each search
-    draws from its own generator, seeded by the run's seed and the search's inputs, so a
-    result does not depend on the order of the searches."""
-
-    def __init__(self, ctx, params, seed: int):
-        self.ctx, self.params, self.seed = ctx, params, int(seed)
-        self.cache: dict[str, object] = {}
-
-    def _rng(self, key: str) -> np.random.Generator:
-        return np.random.default_rng([self.seed, zlib.crc32(key.encode())])
-
-    @staticmethod
-    def _key(kind, X_WB, *grasps) -> str:
-        ids = ",".join("-" if g is None else g.id for g in grasps)
-        return f"{kind}|{np.round(X_WB, 9).tobytes().hex()}|{ids}"
-
-    def single(self, X_WB, holder, g_holder, before, after, q):
-        from bimanual.core.intersections import find_intermediate
-
-        key = self._key(f"single:{holder}", X_WB, g_holder, before, after)
-        if key not in self.cache:
-            self.cache[key] = find_intermediate(self.ctx, X_WB, holder, g_holder, before, after,
-                                                q, self.params, self._rng(key))  # fmt: skip
-        return self.cache[key]
-
-    def takes(self, release, holder: str, g_holder: Grasp, after: list) -> np.ndarray:
-        """Whether the other arm can take each grasp of ``after`` (None: stay free) at the
-        intermediate ``release`` where ``holder`` holds alone (one pose, no search)."""
-        from bimanual.core.intersections import evaluate_sequence, transition_steps
-
-        alone = next(c for c in release.configurations if c.holding() == (holder,))
-        out = np.ones(len(after), dtype=bool)
-        memo: dict[str, bool] = {}
-        for i, g in enumerate(after):
-            if g is None:
-                continue
-            if g.id not in memo:
-                step = transition_steps(holder, g_holder, None, g)[-1:]
-                memo[g.id] = bool(evaluate_sequence(self.ctx, release.X_WB[None], step,
-                                                    alone.q, self.params)[0])  # fmt: skip
-            out[i] = memo[g.id]
-        return out
-
-    def shared(self, X_WB, before, after, q):
-        from bimanual.core.intersections import find_shared_intermediate
-
-        key = self._key("shared", X_WB, *before, *after)
-        if key not in self.cache:
-            self.cache[key] = find_shared_intermediate(self.ctx, X_WB, before, after, q,
-                                                       self.params, self._rng(key))  # fmt: skip
-        return self.cache[key]
-
-
-def _single_step(builder, search: _Intersections, holder, g_holder, before, after) -> None:
+def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after) -> None:
     """One arm changes its grasp from ``before`` to ``after`` while ``holder`` holds alone
     at an intermediate (appends carry, release, reach, grasp)."""
     other = _other(holder)
     cur = builder.current
-    inter = search.single(cur.X_WB, holder, g_holder, before, after, dict(cur.q))
+    inter = oracle.single(cur.X_WB, holder, g_holder, before, after, dict(cur.q))
     if inter is None:
         raise TransitionFailed(f"no one-arm hold of the {holder} arm with {g_holder.id}")
     configs = inter.configurations
-    first = configs[0]
-    builder.move_to(_from_hold(first), intermediate=True)
+    builder.move_to(_from_hold(configs[0]), intermediate=True)
     if before is not None:
         builder.release(other, intermediate=True)
-    last = configs[-1]
-    q_other = last.q[other] if after is not None else PARK
+    q_other = configs[-1].q[other] if after is not None else PARK
     builder.reach_and_grasp(other, _arm_grasp(after), q_other, intermediate=True)
 
 
@@ -365,54 +754,44 @@ def _from_hold(hc) -> Configuration:
     return Configuration(np.asarray(hc.X_WB, float), grasp, {a: hc.q[a] for a in ARMS})
 
 
-def _transition(builder, search: _Intersections, target: Configuration, grasps, params) -> None:
+def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str, int],
+                params: PlannerParams) -> None:  # fmt: skip
+    """Appends the segments from the current configuration to ``target`` (module doc)."""
     cur = builder.current
-    changed = [
-        a for a in ARMS if cur.grasp_ids()[ARMS.index(a)] != target.grasp_ids()[ARMS.index(a)]
-    ]
-    if not changed:
-        builder.move_to(target)
-        return
+
+    def gi(config, arm) -> int:
+        g = config.grasp[arm]
+        return -1 if g is None else index[g.id]
+
+    before = {a: gi(cur, a) for a in ARMS}
+    after = {a: gi(target, a) for a in ARMS}
+    changed = [a for a in ARMS if before[a] != after[a]]
     if len(changed) == 1:
         arm = changed[0]
         holder = _other(arm)
-        g_holder = _grasp_of(cur, holder, grasps)
-        if g_holder is None:
+        if before[holder] < 0:
             raise TransitionFailed("the arm that keeps its grasp does not hold the board")
-        _single_step(builder, search, holder, g_holder, _grasp_of(cur, arm, grasps),
-                     _grasp_of(target, arm, grasps))  # fmt: skip
-        builder.move_to(target)
-        return
-    before = tuple(_grasp_of(cur, a, grasps) for a in ARMS)
-    after = tuple(_grasp_of(target, a, grasps) for a in ARMS)
-    if params.mtc and all(g is not None for g in before + after):
-        shared = search.shared(cur.X_WB, before, after, dict(cur.q))
-        if shared is not None:
-            _apply_shared(builder, shared)
-            builder.move_to(target)
-            return
-    errors = []
-    for first in ("right", "left"):  # the arm that regrasps first
+        _single_step(builder, oracle, holder, oracle.grasp(before[holder]),
+                     oracle.grasp(before[arm]), oracle.grasp(after[arm]))  # fmt: skip
+    elif len(changed) == 2:
+        b = tuple(oracle.grasp(before[a]) for a in ARMS)
+        t = tuple(oracle.grasp(after[a]) for a in ARMS)
+        if params.mtc and all(g is not None for g in b + t):
+            shared = oracle.shared(cur.X_WB, b, t, dict(cur.q))
+            if shared is not None:
+                _apply_shared(builder, shared)
+                builder.move_to(target)
+                return
+        first = oracle.double_order(before["left"], before["right"], after["left"],
+                                    after["right"])  # fmt: skip
+        if first is None:
+            raise TransitionFailed("no order of the two regrasps has one-arm holds")
         holder = _other(first)
-        saved = (builder.current, len(builder.segments))
-        try:
-            g1 = _grasp_of(cur, holder, grasps)
-            if g1 is None:
-                raise TransitionFailed(f"the {holder} arm holds nothing")
-            _single_step(builder, search, holder, g1, _grasp_of(cur, first, grasps),
-                         _grasp_of(target, first, grasps))  # fmt: skip
-            g2 = _grasp_of(target, first, grasps)
-            if g2 is None:
-                raise TransitionFailed(f"the {first} arm holds nothing")
-            _single_step(builder, search, first, g2, _grasp_of(cur, holder, grasps),
-                         _grasp_of(target, holder, grasps))  # fmt: skip
-            builder.move_to(target)
-            return
-        except TransitionFailed as e:
-            errors.append(str(e))
-            builder.current, n = saved
-            del builder.segments[n:]
-    raise TransitionFailed("; ".join(errors))
+        _single_step(builder, oracle, holder, oracle.grasp(before[holder]),
+                     oracle.grasp(before[first]), oracle.grasp(after[first]))  # fmt: skip
+        _single_step(builder, oracle, first, oracle.grasp(after[first]),
+                     oracle.grasp(before[holder]), oracle.grasp(after[holder]))  # fmt: skip
+    builder.move_to(target)
 
 
 def _apply_shared(builder, shared) -> None:
@@ -427,6 +806,17 @@ def _apply_shared(builder, shared) -> None:
             elif prev.grasp[a] is None and nxt.grasp[a] is not None:
                 builder.reach_and_grasp(a, nxt.grasp[a], nxt.q[a], intermediate=True)
         # The holding arm's joints are the same in both (same pose, same grasp).
+
+
+def _reference_poses(params: PlannerParams) -> np.ndarray:
+    """The oracle's level reference poses: the centre of the candidates' pose grid, at
+    ``table_yaws`` evenly spaced yaws."""
+    from bimanual.core.intersections import reference_poses
+
+    c = params.candidates
+    centre = [float(np.mean(c.board_x_m)), float(np.mean(c.board_y_m)),
+              float(np.mean(c.board_z_m))]  # fmt: skip
+    return reference_poses(centre, 2.0 * np.pi * np.arange(params.table_yaws) / params.table_yaws)
 
 
 # The planner ---------------------------------------------------------------------------
@@ -455,7 +845,7 @@ def plan_task(
 
     Raises:
         NoPlanError: an operation that no candidate resists (names it and the best
-            utilisation), or transitions for which no intermediate is found.
+            utilisation), or one that no transition the oracle accepts reaches.
     """
     from bimanual.core.intersections import HoldContext, IntersectionParams
     from bimanual.core.performance_map import load_or_build_map, map_cache_path
@@ -472,7 +862,7 @@ def plan_task(
         performance_map = load_or_build_map(params.map_params)
         if not cached:
             map_build_s = time.perf_counter() - t
-    t0 = time.perf_counter() - (0.0 if map_build_s else 0.0)
+    t0 = time.perf_counter()
     workcell, scenario = make_workcell(task, scenario)
     initial = initial_configuration(task, scenario, workcell)
     ops = list(task.operations)
@@ -497,94 +887,50 @@ def plan_task(
                 best,
             )
     t_cand = time.perf_counter() - t0
-    search = _Intersections(HoldContext.from_scenario(scenario, task.board), iparams, seed)
-    grasps = {g.id: g for g in cs.grasps}
-    nodes = cs.node_set()
-    stable = cs.stable.copy()
-    replans = 0
-    pruned: list[list[int]] = []  # (operation, candidate) dropped after a failed transition
+    ctx = HoldContext.from_scenario(scenario, task.board, collision=workcell.collision)
+    oracle = _Oracle(ctx, iparams, seed, cs.grasps, _reference_poses(params), params.table_seeds)
+    index = {g.id: i for i, g in enumerate(cs.grasps)}
+    t = time.perf_counter()
+    layers = _Layers(cs, cs.stable)
+    t_search = time.perf_counter() - t
+    t_inter = 0.0
     while True:
-        columns = [np.flatnonzero(row) for row in stable]
+        t = time.perf_counter()
         try:
-            find_path = greedy_path if online else shortest_path
-            path = find_path(nodes, columns, 0)
-        except NoPathError as e:
-            raise NoPlanError(f"no plan: {e}") from None
-        builder = _Builder(initial, workcell, params)
-        failed = None
-        for m, n in enumerate(path.nodes):
-            target = _candidate_configuration(cs, n)
-            cur_n = path.nodes[m - 1] if m else 0
-            if m == 0 or n != cur_n:
-                try:
-                    _transition(builder, search, target, grasps, params)
-                except TransitionFailed as e:
-                    failed = (m, n, str(e))
-                    break
-            cert = _candidate_certificate(cs, m, n, ops[m].id)
-            last = builder.segments[-1] if builder.segments else None
-            if last is not None and last.kind == "operate" and n == cur_n:
-                last.operations.append(ops[m].id)
-                last.stability.append(cert)
-                last.duration_s += ops[m].duration_s
-            else:
-                builder.add("operate", target, operations=[ops[m].id],
-                            duration=ops[m].duration_s, certificates=[cert])  # fmt: skip
-        if failed is None:
-            break
-        # The transition depends on the target's grasps only (the intermediate search
-        # starts from the current configuration), so every candidate of the column with
-        # the same grasps fails the same way.
-        m, n, reason = failed
-
-        def prune(h: int, k: int) -> None:
-            same = (cs.g_left == cs.g_left[k]) & (cs.g_right == cs.g_right[k])
-            idx = np.flatnonzero(stable[h] & same)
-            stable[h, idx] = False
-            pruned.extend([int(h), int(i)] for i in idx)
-
-        # The transition depends on the target's grasps only (the intermediate search
-        # starts from the current configuration), so every candidate of the column with
-        # the same grasps fails the same way. A source that fails twice is itself a dead
-        # end (no one-arm hold from its grasps near its pose): it goes too.
-        prune(m, n)
-        source = path.nodes[m - 1] if m else 0
-        # Which arms can hold the board alone near the source, with the other letting go?
-        # An arm that cannot is no holder for any regrasp from here: every target that
-        # needs it as the holder goes. If neither can, the source is a dead end.
-        src = _candidate_configuration(cs, source) if m else initial
-        dead = 0
-        g_idx = {"left": cs.g_left, "right": cs.g_right}
-        for arm in ARMS:
-            other = _other(arm)
-            g_h, g_o = _grasp_of(src, arm, grasps), _grasp_of(src, other, grasps)
-            release = (
-                None if g_h is None else search.single(src.X_WB, arm, g_h, g_o, None, dict(src.q))
-            )
-            if g_h is None:
-                dead += 1
-                continue
-            keeps = g_idx[arm] == g_idx[arm][source]
-            changes = g_idx[other] != g_idx[other][source]
-            idx = np.flatnonzero(stable[m] & keeps & changes)
-            if release is not None:
-                # Of the targets that keep this arm's grasp, try only those whose new
-                # grasp the other arm can take at the pose where it lets go.
-                ok = search.takes(release, arm, g_h, [cs.grasps[g] if g >= 0 else None
-                                                     for g in g_idx[other][idx]])  # fmt: skip
-                idx = idx[~ok]
-            else:
-                dead += 1
-            stable[m, idx] = False
-            pruned.extend([int(m), int(i)] for i in idx)
-        if m > 0 and dead == 2:
-            prune(m - 1, source)
-        replans += 1
-        if replans > params.max_replans or not stable[m].any() or (m and not stable[m - 1].any()):
+            pos = layers.greedy(oracle) if online else layers.solve(oracle)
+        except _Unreachable as e:
             raise NoPlanError(
-                f"operation {ops[m].id!r}: no transition to a stable configuration found "
-                f"({reason})",
-                ops[m].id,
+                f"operation {ops[e.column].id!r}: no transition to a stable configuration "
+                "found (no one-arm intermediate for any regrasp into it)",
+                ops[e.column].id,
+            ) from None
+        # Decide the path's undecided transitions; search again if one is infeasible.
+        i, infeasible = 0, []
+        for h, j in enumerate(pos):
+            if not layers.resolve(h, i, j, oracle):
+                infeasible.append(h)
+            i = j
+        t_search += time.perf_counter() - t
+        nodes = layers.nodes(pos)
+        failed = None
+        if not infeasible:
+            t = time.perf_counter()
+            # The path's certificates: the LP's optimum where a bound decided stability.
+            refine_stability(cs, workcell, ops, np.arange(len(ops)), np.array(nodes))
+            builder = _Builder(initial, workcell, params)
+            failed = _build(builder, oracle, cs, ops, nodes, index, params)
+            t_inter += time.perf_counter() - t
+            if failed is None:
+                break
+            # The oracle accepted a transition whose search then failed (not expected:
+            # the search starts from the oracle's feasible poses). Exclude it.
+            _exclude(oracle, layers, failed[0], pos)
+        if layers.solves > params.max_replans:
+            h = infeasible[0] if infeasible else failed[0]
+            raise NoPlanError(
+                f"operation {ops[h].id!r}: no transition to a stable configuration found "
+                f"within {params.max_replans} searches",
+                ops[h].id,
             )
     planning_time = time.perf_counter() - t0
     plan = Plan(
@@ -602,21 +948,72 @@ def plan_task(
             "params": params.to_json(),
         },  # fmt: skip
     )
+    gid = ["" if g < 0 else cs.grasps[g].id for g in range(-1, len(cs.grasps))]
+    pruned = {
+        "holders": sorted([arm, gid[g + 1]] for arm, g in oracle.dead_holders),
+        "releases": sorted([arm, gid[g + 1], gid[b + 1]] for arm, g, b in oracle.dead_releases),
+        "regrasps": sorted(
+            [arm, gid[g + 1], gid[b + 1], gid[a + 1]] for arm, g, b, a in oracle.dead_takes
+        ),
+    }
     plan.stats = {
         "regrasps": plan.regrasps(),
         "intermediates": plan.intermediates(),
         "planning_time_s": planning_time,
         "candidate_time_s": t_cand,
+        "search_time_s": t_search - oracle.time_s,
+        "oracle_time_s": oracle.time_s,
+        "intermediate_time_s": t_inter,
         "map_build_s": map_build_s,
         "worst_utilisation": plan.worst_utilisation(),
-        "graph_regrasps": path.regrasps,
-        "graph_nodes": path.graph_nodes,
-        "graph_edges": path.graph_edges,
+        "graph_regrasps": layers.regrasps(pos),
+        "graph_nodes": 1 + sum(len(c) for c in layers.cols),
+        "graph_edges": sum(int(C.size) for C in layers.C),
         "candidates": cs.counts,
-        "replans": replans,
+        "replans": layers.solves - 1,
+        "oracle_tables": len(oracle.tables),
+        "regrasps_decided": oracle.checked(),
         "pruned": pruned,
     }
     return plan
+
+
+def _exclude(oracle: _Oracle, layers: _Layers, h: int, pos: list[int]) -> None:
+    """Marks the path's transition into column h infeasible in the oracle."""
+    k = layers.entry(h, pos[h - 1] if h else 0, pos[h])
+    gl, gr, gl2, gr2 = (int(g[k]) for g in layers.G[h])
+    if gl == gl2:
+        oracle.status[0, gl, gr, gr2] = _INFEASIBLE
+        oracle.changes.append((0, gl, gr))
+    elif gr == gr2:
+        oracle.status[1, gr, gl, gl2] = _INFEASIBLE
+        oracle.changes.append((1, gr, gl))
+    else:
+        oracle.status[0, gl, gr, gr2] = oracle.status[1, gr, gl, gl2] = _INFEASIBLE
+        oracle.changes += [(0, gl, gr), (1, gr, gl)]
+
+
+def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, index, params):
+    """Appends the path's segments to ``builder``; (column, reason) of a transition that
+    fails, or None."""
+    for m, n in enumerate(nodes):
+        target = _candidate_configuration(cs, n)
+        cur_n = nodes[m - 1] if m else 0
+        if m == 0 or n != cur_n:
+            try:
+                _transition(builder, oracle, target, index, params)
+            except TransitionFailed as e:
+                return m, str(e)
+        cert = _candidate_certificate(cs, m, n, ops[m].id)
+        last = builder.segments[-1] if builder.segments else None
+        if last is not None and last.kind == "operate" and n == cur_n:
+            last.operations.append(ops[m].id)
+            last.stability.append(cert)
+            last.duration_s += ops[m].duration_s
+        else:
+            builder.add("operate", target, operations=[ops[m].id],
+                        duration=ops[m].duration_s, certificates=[cert])  # fmt: skip
+    return None
 
 
 def _grasp_obj(config: Configuration, arm: str) -> Grasp | None:
