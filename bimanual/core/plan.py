@@ -41,12 +41,23 @@ JSON schema (all lengths in m, angles in rad, forces in N, moments in N m, times
                               "w_G": {"left": [6] | null, "right": [6] | null},
                               "tau": {"left": [7] | null, "right": [7] | null}}, ...]}
     SEGMENT = CONFIG + {"kind": str, "operations": [id, ...], "duration_s": float,
-                        "intermediate": bool}
+                        "intermediate": bool, "path": null | PATH}
+    PATH    = {"t": [K], "q_left": [[7], ... K], "q_right": [[7], ... K]}
 
 ``intermediate`` marks a configuration the planner added between two operations' ones
 (a one-arm hold for a regrasp). ``duration_s`` of an operate segment is the sum of its
 operations' durations; of a motion, the planner's estimate (the simulation may take the
 time it needs). Files are written atomically (:func:`bimanual.io.atomic_write_text`).
+
+``path`` (optional, ``carry`` and ``reach`` segments only): a timed joint path of the
+motion, K >= 2 samples ``t`` [s] from 0 (strictly increasing; its last value is the
+segment's ``duration_s``) with both arms' joints at each sample, ``q_left`` and
+``q_right`` (K, 7) [rad]: the first sample is the previous configuration's joints, the
+last this segment's. In a carry the board moves rigidly with the holding arms (its pose
+follows their grasps); in a reach it stands still. The baselines that plan in joint
+space (:mod:`bimanual.planners.minimal_regrasp`) fill it; null (or absent, in files
+written before it existed) means the motion is left to the simulation's own path.
+:func:`bimanual.core.validate.validate_plan` checks a path when there is one.
 """
 
 from __future__ import annotations
@@ -65,6 +76,7 @@ FORMAT = "bimanual-plan"
 VERSION = 1
 ARMS = ("left", "right")
 SEGMENT_KINDS = ("operate", "carry", "release", "reach", "grasp")
+PATH_KEYS = ("t", "q_left", "q_right")
 
 
 class PlanError(BimanualError):
@@ -167,12 +179,17 @@ class Configuration:
 
 @dataclass
 class Segment(Configuration):
-    """A configuration reached at the end of the segment and what happens during it."""
+    """A configuration reached at the end of the segment and what happens during it.
+
+    ``path`` is None or a timed joint path of a carry or reach, {"t": (K,) [s],
+    "q_left": (K, 7), "q_right": (K, 7) [rad]} (module docstring).
+    """
 
     kind: str = "operate"
     operations: list[str] = field(default_factory=list)
     duration_s: float = 0.0
     intermediate: bool = False
+    path: dict[str, np.ndarray] | None = None
 
 
 @dataclass
@@ -341,7 +358,29 @@ def _segment_to_json(s: Segment) -> dict:
     out.update(_config_to_json(s))
     out["duration_s"] = float(s.duration_s)
     out["intermediate"] = bool(s.intermediate)
+    out["path"] = None if s.path is None else {k: _plain(np.asarray(s.path[k], float))
+                                               for k in PATH_KEYS}  # fmt: skip
     return out
+
+
+def _path_from_json(d, where: str) -> dict[str, np.ndarray] | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict) or set(d) != set(PATH_KEYS):
+        raise PlanError(f"{where}: field 'path' must be null or {{'t', 'q_left', 'q_right'}}")
+    try:
+        t = np.asarray(d["t"], dtype=float)
+        q = {k: np.asarray(d[k], dtype=float) for k in ("q_left", "q_right")}
+    except (TypeError, ValueError):
+        raise PlanError(f"{where}.path: expected numbers") from None
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise PlanError(f"{where}.path.t: expected a list of at least 2 times")
+    for k, v in q.items():
+        if v.shape != (t.shape[0], 7):
+            raise PlanError(f"{where}.path.{k}: expected {t.shape[0]} rows of 7 joint positions")
+    if not (np.all(np.isfinite(t)) and all(np.all(np.isfinite(v)) for v in q.values())):
+        raise PlanError(f"{where}.path: the values must be finite")
+    return {"t": t, **q}
 
 
 def _config_fields(d, where: str) -> dict:
@@ -414,4 +453,5 @@ def _segment_from_json(d, where: str) -> Segment:
         operations=list(ops),
         duration_s=duration,
         intermediate=bool(d.get("intermediate", False)),
+        path=_path_from_json(d.get("path"), where),
     )

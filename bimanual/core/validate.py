@@ -33,6 +33,18 @@ Every configuration (initial and each segment's end):
     board's thickness, the others open them fully (0.08 m); an arm that has just
     released (``release``) or reached (``reach``) a grasp is parked at it and its
     gripper is not checked against the board until it or the board moves.
+Joint paths (a segment's optional ``path``, :mod:`bimanual.core.plan`):
+    only on ``carry`` and ``reach`` segments; times from 0, strictly increasing, ending at
+    the segment's ``duration_s``; the first sample at the previous configuration's
+    joints and the last at this segment's (``path_endpoint_tol``); in a reach only free
+    arms move, in a carry only holding arms (``path_endpoint_tol``); every sample within
+    the joint limits; joint velocities and accelerations by finite differences (first
+    differences, and second differences on the non-uniform grid) within
+    :data:`bimanual.core.panda.V_MAX` and :data:`~bimanual.core.panda.A_MAX` times
+    ``1 + path_limit_tol``; in a carry the board follows the first holding arm's grasp
+    (``X_WB = X_WBase FK(q) X_BG^-1``) and a second holder's TCP stays at its grasp
+    (``fk_position_m``, ``fk_rotation_rad``); every inner sample collision-free as a
+    configuration is (the end samples are the configurations checked above).
 Stability certificates (one per operation of an operate segment, in order; one for
     gravity alone, ``operation`` null, otherwise):
     wrenches and torques given exactly for the holding arms; ``u <= 1``; equilibrium of
@@ -62,7 +74,7 @@ from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.dynamics import gravity_torques
 from bimanual.core.grasps import EDGES, FLIPS, GripperModel, edge_grasp
-from bimanual.core.panda import FINGER_TRAVEL, NUM_JOINTS, Q_MAX, Q_MIN, TAU_MAX
+from bimanual.core.panda import A_MAX, FINGER_TRAVEL, NUM_JOINTS, Q_MAX, Q_MIN, TAU_MAX, V_MAX
 from bimanual.core.plan import ARMS, Configuration, Plan, Segment
 from bimanual.core.stability import check_stability_batch
 from bimanual.core.statics import GRAVITY, skew
@@ -92,6 +104,11 @@ class ValidationTolerances:
         collision_margin: smallest accepted signed distance [m].
         grasp_tol: X_BG against the grasp its id names [m, rad].
         base_tol: plan X_WBase against the scenario's [m, rad].
+        path_endpoint_tol: a path's end samples against the configurations, and the
+            joints of arms that must stand still along it [rad].
+        path_time_tol: a path's last time against the segment's duration [s].
+        path_limit_tol: relative slack of a path's finite-difference velocities and
+            accelerations over the Panda's limits [-].
     """
 
     fk_position_m: float = 1e-3
@@ -106,6 +123,9 @@ class ValidationTolerances:
     collision_margin: float = 0.0
     grasp_tol: float = 1e-6
     base_tol: float = 1e-6
+    path_endpoint_tol: float = 1e-6
+    path_time_tol: float = 1e-6
+    path_limit_tol: float = 0.01
 
 
 @dataclass
@@ -282,6 +302,8 @@ class _Checker:
             "fk": 0,
             "collision": 0,
             "joint_limits": 0,
+            "paths": 0,
+            "path_samples": 0,
         }
         self.configs: list[tuple[str, Configuration]] = [("initial", plan.initial)] + [
             (f"segment {i} ({s.kind})", s) for i, s in enumerate(plan.segments)
@@ -554,6 +576,135 @@ class _Checker:
                 pairs = [f"{n} {d[j] * 1e3:.1f} mm" for n, d in D.items() if d[j] < margin]
                 self.problem(self.configs[k][0], f"collision: {', '.join(pairs)}")
 
+    # Joint paths ------------------------------------------------------------------------
+
+    def check_paths(self) -> None:
+        prev: Configuration = self.plan.initial
+        for i, s in enumerate(self.plan.segments):
+            if s.path is not None:
+                self._check_path(f"segment {i} ({s.kind})", prev, s)
+            prev = s
+
+    def _check_path(self, where: str, prev: Configuration, s: Segment) -> None:
+        tol = self.tol
+        self.checked["paths"] += 1
+        if s.kind not in ("carry", "reach"):
+            self.problem(where, f"a {s.kind} segment has a joint path (only carry and reach may)")
+            return
+        t = np.asarray(s.path["t"], float)
+        Q = {a: np.asarray(s.path[f"q_{a}"], float) for a in ARMS}
+        K = t.shape[0]
+        self.checked["path_samples"] += K
+        if abs(t[0]) > tol.path_time_tol:
+            self.problem(where, f"the path starts at t = {t[0]:.6g} s, not 0")
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            self.problem(where, "the path's times are not strictly increasing")
+            return
+        if abs(t[-1] - s.duration_s) > tol.path_time_tol:
+            self.problem(
+                where, f"the path ends at t = {t[-1]:.6g} s but the segment lasts {s.duration_s} s"
+            )
+        e = tol.path_endpoint_tol
+        for a in ARMS:
+            if not _same_q(Q[a][0], prev.q[a], e):
+                self.problem(
+                    where, f"the path's first {a} joints are not the previous configuration's"
+                )
+            if not _same_q(Q[a][-1], s.q[a], e):
+                self.problem(where, f"the path's last {a} joints are not this segment's")
+        holders = s.holding()
+        still = holders if s.kind == "reach" else tuple(a for a in ARMS if a not in holders)
+        for a in still:
+            moved = float(np.max(np.abs(Q[a] - Q[a][0])))
+            if moved > e:
+                role = "holds the board" if a in holders else "is free"
+                self.problem(
+                    where, f"the {a} arm {role} but moves {moved:.4g} rad along the {s.kind}'s path"
+                )
+        for a in ARMS:
+            bad = np.any(
+                (Q[a] < Q_MIN - tol.joint_limit_tol) | (Q[a] > Q_MAX + tol.joint_limit_tol), axis=1
+            )
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                self.problem(
+                    where,
+                    f"{a} joints beyond their limits at {int(bad.sum())} path sample(s), first at "
+                    f"t = {t[k]:.3f} s",
+                )
+        self._check_path_limits(where, t, Q)
+        X_WB = self._path_board(where, s, Q)
+        if X_WB is None or K <= 2:
+            return
+        inner = slice(1, K - 1)
+        w = tuple(self.thickness if a in holders else OPEN_FINGER_OPENING for a in ARMS)
+        qL, qR, X = Q["left"][inner], Q["right"][inner], X_WB[inner]
+        hit = self.model.in_collision(
+            qL, qR, X, held_by=holders, finger_openings=w, margin=tol.collision_margin
+        )
+        if np.any(hit):
+            bad = np.flatnonzero(hit)
+            j = int(bad[0])
+            D = self.model.min_distances(qL[j], qR[j], X[j], held_by=holders, finger_openings=w)
+            pairs = [
+                f"{n} {float(d) * 1e3:.1f} mm" for n, d in D.items() if d < tol.collision_margin
+            ]
+            self.problem(
+                where,
+                f"collision at {len(bad)} path sample(s), first at t = {t[1 + j]:.3f} s: "
+                + ", ".join(pairs),
+            )
+
+    def _check_path_limits(self, where: str, t: np.ndarray, Q: dict) -> None:
+        slack = 1.0 + self.tol.path_limit_tol
+        dt = np.diff(t)
+        for a in ARMS:
+            V = np.diff(Q[a], axis=0) / dt[:, None]
+            ratio = np.max(np.abs(V) / V_MAX, axis=1)
+            if ratio.max() > slack:
+                k = int(np.argmax(ratio))
+                self.problem(
+                    where,
+                    f"{a} joint velocity at {ratio[k]:.3f} of its limit near t = {t[k]:.3f} s "
+                    "(finite differences of the path)",
+                )
+            if len(t) < 3:
+                continue
+            A = 2.0 * np.diff(V, axis=0) / (dt[:-1] + dt[1:])[:, None]
+            ratio = np.max(np.abs(A) / A_MAX, axis=1)
+            if ratio.max() > slack:
+                k = int(np.argmax(ratio))
+                self.problem(
+                    where,
+                    f"{a} joint acceleration at {ratio[k]:.3f} of its limit near t = "
+                    f"{t[k + 1]:.3f} s (finite differences of the path)",
+                )
+
+    def _path_board(self, where: str, s: Segment, Q: dict) -> np.ndarray | None:
+        """The board's pose at each sample: still in a reach, following the first holder
+        in a carry (whose other holder must keep its grasp); None if it cannot."""
+        K = Q["left"].shape[0]
+        holders = s.holding()
+        if s.kind == "reach" or not holders:
+            return np.broadcast_to(np.asarray(s.X_WB, float), (K, 4, 4))
+        lead = holders[0]
+        X_WG = np.asarray(self.plan.X_WBase[lead]) @ kinematics.forward_kinematics(Q[lead])
+        X_WB = X_WG @ np.linalg.inv(np.asarray(s.grasp[lead].X_BG, float))
+        for a in holders[1:]:
+            X_WTcp = np.asarray(self.plan.X_WBase[a]) @ kinematics.forward_kinematics(Q[a])
+            dp, dR = _pose_error(X_WTcp, X_WB @ np.asarray(s.grasp[a].X_BG, float))
+            bad = (dp > self.tol.fk_position_m) | (dR > self.tol.fk_rotation_rad)
+            if bad.any():
+                k = int(np.argmax(dp))
+                self.problem(
+                    where,
+                    f"the {a} TCP leaves its grasp along the carry's path ({dp[k] * 1e3:.2f} mm, "
+                    f"{dR[k]:.2e} rad at sample {k}): the board cannot follow both hands",
+                )
+                return None
+        return X_WB
+
     # Stability --------------------------------------------------------------------------
 
     def check_stability(self) -> None:
@@ -740,4 +891,5 @@ def validate_plan(
     ch.check_fk()
     ch.check_collisions()
     ch.check_stability()
+    ch.check_paths()
     return ValidationReport(problems=ch.sorted_problems(), checked=dict(ch.checked))

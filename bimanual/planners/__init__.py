@@ -16,6 +16,10 @@ from bimanual.errors import BimanualError
 # name -> "module:function"
 PLANNERS = {
     "ours": "bimanual.planners.ours:plan_task",
+    "minimal-regrasp": "bimanual.planners.minimal_regrasp:plan_task",
+    "random": "bimanual.planners.random_sampling:plan_task",
+    "greedy": "bimanual.planners.greedy:plan_task",
+    "ablation": "bimanual.planners.ablation:plan_task",
 }
 
 
