@@ -31,6 +31,7 @@ the plan's initial board pose.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Callable, Mapping
@@ -50,6 +51,7 @@ from .core import kinematics, metrics, panda
 from .core.collision import WorkcellCollisionModel
 from .core.grasps import Grasp, GripperModel, edge_grasp
 from .core.plan import ARMS, ArmGrasp, Certificate, Configuration, Plan, PlanError, Segment
+from .core.qp import QPParams
 from .core.stability import check_stability
 from .core.tasks import Task
 from .io import atomic_write, atomic_write_text
@@ -72,16 +74,35 @@ class SimulationOptions:
     Attributes:
         timeline: durations the timeline adds (:class:`TimelineOptions`).
         paths: the global paths (:class:`PathOptions`).
-        control_period_s: period of the QP controller and the hold feed-forward [s].
+        control_period_s: period of the QP controller and of the hold feed-forward (which
+            runs at the force sample period when that is shorter) [s].
         log_period_s: period of the log [s].
         feedforward: add the hold wrenches' joint torques (else the PID alone holds).
-        qp_params: the QP controller's parameters (None: its defaults).
+        qp_params: the QP controller's parameters (None: :class:`bimanual.core.qp.QPParams`'
+            defaults). The default, :func:`default_qp_params`, keeps pairs 5 mm apart
+            (``d_safe``) instead of 1 cm: a hand at its grasp, fingers open, is 8.4 mm from
+            the board it straddles, and with 1 cm the QP would push an approaching hand
+            back out of its grasp.
+        board_edge_spacing_m: spacing of the board's edge samples in the controller's
+            collision rows [m] (``WorkcellCollisionModel(board_edge_spacing=...)``): a row
+            is at most half of it below the exact distance, so with ``d_safe`` the QP
+            keeps the board's edges ``d_safe + spacing / 2`` (1 cm) from the table and
+            the obstacles, as much as the planner's collision margin (with the model's
+            2 cm default it would push a board planned 1.3 cm from the table away by
+            up to 7 mm, off the poses the next grasps are planned for).
         progress_step_s: simulated time between progress bar updates [s].
         force_sample_period_s: sample the operation forces with a zero-order hold of
-            this period [s] (None: evaluate them at every plant step).
+            this period [s] (None: evaluate them at every plant step); the default, the
+            control period, changes them at the instants the hold feed-forward changes.
         grasp_tolerance_m, grasp_tolerance_rad: a weld switches on only if the hand's TCP
             is this close to its grasp on the board [m, rad]; otherwise the simulation
             stops there (a weld would snap the hand and the board together).
+        plant_time_step_s: the plant's time step [s] (None: the scenario's, 1 ms). 2 ms
+            by default: the plant's share of the cost halves (the simulation runs about
+            1.6 times as fast), the hold is as accurate (the measured grasp wrenches match
+            the certificates to 0.01 N), and a weld's switch-on impulse lasts about 30 ms
+            instead of 10 (the metrics leave 40 ms out, :data:`bimanual.core.metrics.
+            WELD_SETTLE_S`).
     """
 
     timeline: TimelineOptions = field(default_factory=TimelineOptions)
@@ -89,16 +110,26 @@ class SimulationOptions:
     control_period_s: float = 0.01
     log_period_s: float = 0.01
     feedforward: bool = True
-    qp_params: object | None = None
+    qp_params: object | None = field(default_factory=lambda: default_qp_params())
+    board_edge_spacing_m: float = 0.01
     progress_step_s: float = 0.1
-    force_sample_period_s: float | None = 0.005
+    force_sample_period_s: float | None = 0.01
     grasp_tolerance_m: float = 0.005
     grasp_tolerance_rad: float = 0.05
+    plant_time_step_s: float | None = 0.002
 
     def __post_init__(self) -> None:
-        for name in ("control_period_s", "log_period_s", "progress_step_s"):
+        for name in ("control_period_s", "log_period_s", "progress_step_s", "board_edge_spacing_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"SimulationOptions.{name} must be positive")
+        if self.plant_time_step_s is not None and not self.plant_time_step_s > 0.0:
+            raise ValueError("SimulationOptions.plant_time_step_s must be positive or None")
+
+
+def default_qp_params() -> QPParams:
+    """The QP parameters of a simulation (:class:`SimulationOptions`): the controller's
+    defaults with ``d_safe`` = 5 mm."""
+    return QPParams(d_safe=0.005)
 
 
 @dataclass
@@ -142,6 +173,9 @@ class SimulationResult:
         realtime_rate: simulated seconds per wall-clock second.
         sim_time_s: simulated time [s].
         qp_failures: the controller's failed ticks, (t [s], reason).
+        warnings: what the paths cannot do as the plan wants
+            (:meth:`~bimanual.systems.promp_source.ProMPTrajectorySource.warnings`: a
+            carry that sweeps the board into an obstacle, a retreat out of reach).
     """
 
     metrics: dict
@@ -150,17 +184,21 @@ class SimulationResult:
     realtime_rate: float
     sim_time_s: float
     qp_failures: list = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 # Building -----------------------------------------------------------------------------
 
 
-def ScenarioForPlan(plan: Plan, scenario: Scenario | None = None) -> Scenario:
+def ScenarioForPlan(
+    plan: Plan, scenario: Scenario | None = None, time_step_s: float | None = None
+) -> Scenario:
     """The scenario a plan runs in, with the task's board (size, mass) at its initial pose.
 
     Args:
         plan: the plan.
         scenario: the workcell (None: the plan's, ``plan.scenario`` file and name).
+        time_step_s: the plant's time step [s] (None: the scenario's).
     """
     if scenario is None:
         scenario = load_scenario(plan.scenario.get("file"), plan.scenario.get("name", "Default"))
@@ -169,7 +207,12 @@ def ScenarioForPlan(plan: Plan, scenario: Scenario | None = None) -> Scenario:
         size_m=[float(v) for v in plan.task.board.size_m],
         mass_kg=float(plan.task.board.mass_kg),
     )
-    return dataclasses.replace(scenario, board=board)
+    scenario = dataclasses.replace(scenario, board=board)
+    if time_step_s is not None:
+        plant_config = copy.copy(scenario.plant_config)
+        plant_config.time_step = float(time_step_s)
+        scenario = dataclasses.replace(scenario, plant_config=plant_config)
+    return scenario
 
 
 def PlanGrasps(plan: Plan) -> dict[str, list[Grasp]]:
@@ -203,12 +246,17 @@ def _check_workcell(plan: Plan, station: BimanualStation, arm_instances: Mapping
             )
 
 
-def _default_controller(collision_model, options: SimulationOptions):
+def _default_controller(collision_model, options: SimulationOptions, lead_s2=None):
     try:
         from .systems.qp_controller import QPController
     except ImportError as e:
         raise PlanError(f"the QP controller is not available: {e}") from None
-    return QPController(collision_model, options.qp_params, period_s=options.control_period_s)
+    return QPController(
+        collision_model,
+        options.qp_params,
+        period_s=options.control_period_s,
+        acceleration_lead_s2=lead_s2,
+    )
 
 
 def MakeSimulationDiagram(
@@ -232,7 +280,7 @@ def MakeSimulationDiagram(
         PlanError: the plan does not fit the workcell or its timeline is inconsistent.
     """
     options = options or SimulationOptions()
-    scenario = ScenarioForPlan(plan, scenario)
+    scenario = ScenarioForPlan(plan, scenario, options.plant_time_step_s)
     arm_instances = dict(zip(ARMS, scenario.arms, strict=True))
     collision_model = WorkcellCollisionModel.from_scenario(scenario)
     timeline, source = MakeProMPTrajectorySource(
@@ -246,14 +294,34 @@ def MakeSimulationDiagram(
         "station", MakeBimanualStation(scenario, meshcat=meshcat, grasps=station_grasps)
     )
     _check_workcell(plan, station, arm_instances)
-    planner = builder.AddNamedSystem("grasp_planner", GraspPlanner(plan, timeline))
+    planner = builder.AddNamedSystem(
+        "grasp_planner", GraspPlanner(plan, timeline, carry_wrenches=source.CarryWrenches())
+    )
     source = builder.AddNamedSystem("promp_source", source)
-    controller = builder.AddNamedSystem(
-        "qp_controller", (make_controller or _default_controller)(collision_model, options)
+    controller_model = WorkcellCollisionModel(
+        collision_model.board_size,
+        collision_model.boxes,
+        collision_model.X_WBase["left"],
+        collision_model.X_WBase["right"],
+        self_collision=collision_model.self_collision,
+        board_edge_spacing=options.board_edge_spacing_m,
+        arm_names=collision_model.arm_names,
     )
-    feedforward = builder.AddNamedSystem(
-        "hold_feedforward", HoldFeedforward(period_s=options.control_period_s)
-    )
+    if make_controller is None:
+        # The station's arm controllers are inverse dynamics, tau = M(q) (kp e + kd de/dt)
+        # + C + g, with no reference acceleration: a position lead of a / kp makes them
+        # apply M(q) a for the commanded acceleration a.
+        kp = np.tile(np.asarray(scenario.controller.kp, dtype=float), 2)
+        controller = _default_controller(controller_model, options, 1.0 / kp)
+    else:
+        controller = make_controller(controller_model, options)
+    controller = builder.AddNamedSystem("qp_controller", controller)
+    # The feed-forward follows the operation forces as often as they are sampled (with a
+    # 10 ms feed-forward against 5 ms force steps, every ramp would be off by a step).
+    ff_period = options.control_period_s
+    if options.force_sample_period_s is not None:
+        ff_period = min(ff_period, options.force_sample_period_s)
+    feedforward = builder.AddNamedSystem("hold_feedforward", HoldFeedforward(period_s=ff_period))
     logger = builder.AddNamedSystem("metrics_logger", MetricsLogger(station.plant(), arm_instances))
     sink = builder.AddNamedSystem(
         "log", VectorLogSink(ROW_SIZE, publish_period=options.log_period_s)
@@ -306,6 +374,11 @@ def MakeSimulationDiagram(
     if controller.HasInputPort("finger_openings"):
         connect(
             planner.GetOutputPort("finger_openings"), controller.GetInputPort("finger_openings")
+        )
+    if controller.HasInputPort("grasp_relative_pose"):
+        connect(
+            planner.GetOutputPort("grasp_relative_pose"),
+            controller.GetInputPort("grasp_relative_pose"),
         )
     if controller.HasOutputPort("qp_status"):
         connect(controller.GetOutputPort("qp_status"), logger.GetInputPort("qp_status"))
@@ -432,6 +505,7 @@ def PlanLogArrays(plan: Plan, timeline: PlanTimeline) -> dict[str, np.ndarray]:
         "intermediate_configurations": np.array(plan.intermediates()),
         "planning_time_s": np.array(float(plan.stats.get("planning_time_s", float("nan")))),
         "execution_end_s": np.array(timeline.execution_end_s),
+        "weld_settle_s": np.array(metrics.WELD_SETTLE_S),
         "end_s": np.array(timeline.end_s),
     }
 
@@ -496,6 +570,7 @@ def SimulatePlan(
     from tqdm import tqdm
 
     abort = None
+    weld_errors: list[tuple[float, int, float, float]] = []  # (t, arm index, m, rad)
     if meshcat is not None:
         meshcat.StartRecording(set_visualizations_while_recording=False)
     start = time.perf_counter()
@@ -507,6 +582,7 @@ def SimulatePlan(
                 inst = sim.arm_instances[arm]
                 if on:
                     error = GraspError(sim, context, arm, grasp_id)
+                    weld_errors.append((stop, ARMS.index(arm), *error))
                     if (
                         error[0] > options.grasp_tolerance_m
                         or error[1] > options.grasp_tolerance_rad
@@ -537,6 +613,7 @@ def SimulatePlan(
     log["sim_end_s"] = np.array(sim_end)
     log["wall_time_s"] = np.array(wall)
     log["abort_reason"] = np.array("" if abort is None else abort)
+    log["weld_on"] = np.array(weld_errors, dtype=float).reshape(-1, 4)
     result_metrics = metrics.compute_metrics(log)
     if log_path is not None:
         SaveLog(log_path, log)
@@ -548,6 +625,7 @@ def SimulatePlan(
         realtime_rate=sim_end / wall if wall > 0 else float("nan"),
         sim_time_s=sim_end,
         qp_failures=failures,
+        warnings=sim.promp_source.warnings(),
     )
 
 

@@ -21,9 +21,11 @@ from bimanual.systems.grasp_planner import (
     GraspPlanner,
     PlanTimeline,
     TimelineOptions,
+    box_weighted_hold_wrenches,
     least_norm_hold_wrenches,
 )
 from bimanual.systems.hold_feedforward import HoldFeedforward
+from bimanual.systems.qp_controller import pose_from_vector
 
 ARMS = ("left", "right")
 THICKNESS = 0.02
@@ -204,6 +206,7 @@ def _outputs(planner, t):
             "left.hold_wrench",
             "right.hold_wrench",
             "finger_openings",
+            "grasp_relative_pose",
         )
     }
 
@@ -219,6 +222,7 @@ def test_ports(planner):
         "left.hold_wrench",
         "right.hold_wrench",
         "finger_openings",
+        "grasp_relative_pose",
     ]
 
 
@@ -242,6 +246,20 @@ def test_grasp_state_segment_and_fingers_over_the_plan(planner):
         # The controller's collision model takes a hand that does not hold as open.
         expected = [THICKNESS if g else OPEN_OPENING_M for g in grasp_state]
         assert out["finger_openings"] == pytest.approx(expected), t
+        # The relative pose the welds hold the TCPs in, while both hold.
+        X = pose_from_vector(out["grasp_relative_pose"])
+        if all(grasp_state):
+            on = tl.welds_at(t)
+            X_BG = {
+                a: c.grasp[a].X_BG
+                for c in (planner.plan().initial, *planner.plan().segments)
+                for a in ARMS
+                if c.grasp[a] is not None and c.grasp[a].id == on[a]
+            }
+            X_LR = np.linalg.inv(X_BG["left"]) @ X_BG["right"]
+            assert X == pytest.approx(X_LR, abs=1e-12), t
+        else:
+            assert X is None, t
 
 
 def _board_balance(plan, config, w_G, op_wrench_W):
@@ -354,3 +372,30 @@ def test_hold_feedforward_gives_the_torques_of_the_hold(plan):
     for arm in ARMS:
         tau = ff.GetOutputPort(f"{arm}.feedforward_torque").Eval(context)
         assert tau == pytest.approx(expected[names[arm]], abs=1e-9)
+
+
+def test_box_weighted_hold_wrenches_balance_the_board_smoothly():
+    """The carry's wrench split: in equilibrium with the weight at every pose, unique (the
+    least squares in box units) and so continuous along a turning board, and for one
+    gripper the only equilibrium."""
+    plan = regrasp_plan()
+    config = plan.initial
+    X_BG = np.stack([config.grasp[a].X_BG for a in ARMS])
+    scale = 0.5 * (plan.w_max - plan.w_min)
+    angles = np.linspace(0.0, 1.2, 25)
+    X_WB = np.repeat(config.X_WB[None], len(angles), axis=0)
+    for i, a in enumerate(angles):  # tilt about the board's x axis
+        c, s = np.cos(a), np.sin(a)
+        X_WB[i, :3, :3] = config.X_WB[:3, :3] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    w = box_weighted_hold_wrenches(X_WB, X_BG, plan.task.board.mass_kg, scale)
+    for i in range(len(angles)):
+        c_i = Configuration(X_WB[i], config.grasp, config.q)
+        residual = _board_balance(plan, c_i, dict(zip(ARMS, w[i], strict=True)), np.zeros(6))
+        assert np.abs(residual).max() < 1e-9
+    weight = plan.task.board.mass_kg * 9.81
+    step = angles[1] - angles[0]
+    assert np.abs(np.diff(w, axis=0)).max() < weight * step  # Lipschitz: no jumps
+    one = box_weighted_hold_wrenches(X_WB[:1], X_BG[:1], plan.task.board.mass_kg, scale)
+    c_1 = Configuration(X_WB[0], {"left": config.grasp["left"], "right": None}, config.q)
+    expected = least_norm_hold_wrenches(c_1, plan.task.board.mass_kg)["left"]
+    assert one[0, 0] == pytest.approx(expected, abs=1e-9)

@@ -199,3 +199,31 @@ def test_logger_rows_split_back_into_fields():
     assert np.concatenate([np.atleast_2d(v.T).reshape(-1, 3) for v in fields.values()]) == (
         pytest.approx(data)
     )
+
+
+def test_the_weld_switch_on_impulse_is_left_out_but_a_lasting_overload_is_not():
+    """The right arm's weld switches on at 2.0 s: the reactions sampled then and in the next
+    30 ms (the weld pulling hand and board together, 500 times the box) are not a hold, on
+    either arm, nor is the actuation's response; an overload still there 40 ms on is."""
+    log = synthetic_log()
+    on = T >= 2.0 - 1e-9
+    log["grasp_state"][on, 1] = 1.0
+    w = np.zeros(6)
+    w[5] = 0.2 * W_MAX[5]
+    log["F_joint7_right"][on] = joint7_reaction(Q_RIGHT, w, X_WBASE["right"])
+    j = int(np.flatnonzero(on)[0])
+    for k in range(j, j + 4):
+        log["F_joint7_right"][k] = joint7_reaction(Q_RIGHT, 500 * W_MAX, X_WBASE["right"])
+        log["F_joint7_left"][k] = joint7_reaction(panda.Q_READY, 300 * W_MAX, X_WBASE["left"])
+        log["tau_right"][k, 6] = 50.0
+    m = metrics.compute_metrics(log)
+    assert m["max_grasp_load_utilisation"] == pytest.approx(0.5)  # the left arm's hold
+    assert m["max_torque_utilisation"] == pytest.approx(10.0 / 12.0)
+    assert metrics.weld_settling(T, on, metrics.WELD_SETTLE_S).sum() == 4
+    log["F_joint7_right"][j + 4] = joint7_reaction(Q_RIGHT, 1.5 * W_MAX, X_WBASE["right"])
+    m = metrics.compute_metrics(log)
+    assert m["max_grasp_load_utilisation"] == pytest.approx(1.5) and not m["success"]
+    # The initial welds, at t = 0, are settling as well (the plant has not stepped).
+    log = synthetic_log()
+    log["F_joint7_left"][0] = joint7_reaction(panda.Q_READY, 3 * W_MAX, X_WBASE["left"])
+    assert metrics.compute_metrics(log)["max_grasp_load_utilisation"] == pytest.approx(0.5)

@@ -6,21 +6,34 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_grasp_planner import regrasp_plan
 
+from bimanual.core import kinematics
+from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.demonstrations import HumanReachingModel, synthetic_demonstrations
 from bimanual.core.promp import ProMP
-from bimanual.systems.grasp_planner import PlanTimeline, TimelineOptions
+from bimanual.core.statics import gravity_wrench, shift_matrix
+from bimanual.core.tasks import BoardSpec, Operation, Task
+from bimanual.scenario import load_scenario
+from bimanual.simulate import hold_plan
+from bimanual.systems.grasp_planner import HoldWrenchSchedule, PlanTimeline, TimelineOptions
 from bimanual.systems.promp_source import (
     MakeProMPTrajectorySource,
     PathOptions,
     ProMPTrajectorySource,
+    ReachJoints,
     SampledPath,
+    _reach_middle,
     board_clearance,
     board_samples,
     carry_lift,
     default_promp,
+    follow_path,
     imitation_samples,
+    joint_speed_ratio,
+    joint_turn,
+    rotation_angle,
     tcp_pose_W,
 )
+from bimanual.systems.qp_controller import pose_from_vector
 
 ARMS = ("left", "right")
 
@@ -260,3 +273,151 @@ def test_carries_are_lifted_clear_of_the_obstacle():
     for X in high:
         X[2, 3] = 0.4
     assert carry_lift(promp, *high, model.board_size, model.boxes, options) == 0.0
+
+
+def _flip_reach():
+    """An arm whose TCP is to turn by exactly pi about its approach axis (a grasp of the
+    other flip) with joint 7 near its lower limit: only +pi is within the joint limits."""
+    X_WBase = WorkcellCollisionModel.from_scenario().X_WBase["right"]
+    q0 = np.array([0.3, -0.4, 0.2, -2.2, 0.1, 1.9, -2.6])
+    q1 = q0.copy()
+    q1[6] += np.pi
+    X0 = X_WBase @ kinematics.forward_kinematics(q0)
+    X1 = X_WBase @ kinematics.forward_kinematics(q1)
+    return X_WBase, q0, q1, X0, X1
+
+
+def test_a_half_turn_of_the_hand_turns_the_way_the_joints_can():
+    """A dual-quaternion path's way round a half turn is a toss-up; the reach's path turns
+    the way the joints go (joint_turn), and an arm can follow it from its joints, not the
+    other way round (joint 7 would pass its limit)."""
+    X_WBase, q0, q1, X0, X1 = _flip_reach()
+    assert rotation_angle(X0[:3, :3].T @ X1[:3, :3]) == pytest.approx(np.pi)
+    turn = joint_turn(X_WBase, q0, q1, X0[:3, :3], X1[:3, :3])
+    assert abs(turn) == pytest.approx(np.pi)
+    path = imitation_samples(default_promp(), X0, X1, 3.0, PathOptions(), turn)
+    assert path.X[-1] == pytest.approx(X1) and path.X[0] == pytest.approx(X0)
+    # Half-way (progress 1/2 at t = T/2) the hand is where joint 7 half-way puts it.
+    q_mid = q0.copy()
+    q_mid[6] += np.pi / 2
+    X_mid = X_WBase @ kinematics.forward_kinematics(q_mid)
+    pose, _, _ = path.evaluate(1.5)
+    R_mid = Rotation.from_quat(pose[3:], scalar_first=True).as_matrix()
+    assert rotation_angle(R_mid.T @ X_mid[:3, :3]) < 1e-6
+    assert pose[:3] == pytest.approx(X0[:3, 3], abs=1e-9)  # the TCP does not move
+    assert follow_path(X_WBase, q0, path).limit_hit is None
+    other = imitation_samples(
+        default_promp(), X0, X1, 3.0, PathOptions(), turn - np.sign(turn) * 2 * np.pi
+    )
+    hit = follow_path(X_WBase, q0, other).limit_hit
+    assert hit is not None and hit[1] == 6  # joint 7
+    # The twist is the turn's: about the TCP's z, integrating to pi.
+    w = path.V[:, :3]
+    assert np.allclose(np.cross(w, X0[:3, 2]), 0.0, atol=1e-9)
+    assert np.trapezoid(w @ X0[:3, 2], path.t) == pytest.approx(turn, rel=1e-3)
+
+
+def test_joint_space_reach_parts_follow_the_joints():
+    """reach_path="joint": the middle part is the forward kinematics of the joints moving
+    straight between the plan's positions (within their limits by construction); its
+    ends are the retreat and pre-grasp poses exactly and its twists the derivatives."""
+    X_WBase, q0, q1, X0, X1 = _flip_reach()
+    joints = ReachJoints(X_WBase, q0, q1)
+    path = _reach_middle(default_promp(), X0, X1, 2.0, PathOptions(reach_path="joint"), joints)
+    assert path.X[0] == pytest.approx(X0) and path.X[-1] == pytest.approx(X1)
+    f = follow_path(X_WBase, q0, path)
+    assert f.limit_hit is None
+    mid = len(path.t) // 2
+    h = path.t[mid + 1] - path.t[mid - 1]
+    v = (path.X[mid + 1, :3, 3] - path.X[mid - 1, :3, 3]) / h
+    assert v == pytest.approx(path.V[mid, 3:], abs=1e-3 + 1e-2 * np.abs(path.V[mid]).max())
+    with pytest.raises(ValueError, match="reach_path"):
+        PathOptions(reach_path="straight")
+
+
+def test_a_carried_board_turns_about_its_centre():
+    """The board's origin follows the imitation path of the translation and the board
+    turns about one fixed axis, the shorter way, monotonically."""
+    X0 = np.eye(4)
+    X0[:3, 3] = [0.5, 0.0, 0.3]
+    X1 = X0.copy()
+    X1[:3, :3] = Rotation.from_rotvec([0.0, 0.9, 0.4]).as_matrix()
+    X1[:3, 3] = [0.45, 0.1, 0.4]
+    path = board_samples(default_promp(), X0, X1, 2.0, PathOptions())
+    rel = Rotation.from_matrix(np.einsum("ji,njk->nik", X0[:3, :3], path.X[:, :3, :3]))
+    rv = rel.as_rotvec()
+    angle = np.linalg.norm(rv, axis=1)
+    axis = rv[angle > 1e-6] / angle[angle > 1e-6, None]
+    assert np.allclose(axis, [0.0, 0.9, 0.4] / np.linalg.norm([0.0, 0.9, 0.4]), atol=1e-9)
+    assert np.all(np.diff(angle) >= -1e-12) and angle[-1] == pytest.approx(np.hypot(0.9, 0.4))
+    translation = imitation_samples(
+        default_promp(), X0 @ np.diag([1, 1, 1, 1.0]), X1, 2.0, PathOptions(), 0.0
+    )
+    assert path.X[:, :3, 3] == pytest.approx(translation.X[:, :3, 3], abs=1e-9)
+
+
+def test_motions_keep_the_joints_within_their_speed_limit(plan):
+    """Every carry and reach gets at least the time the joints need along its path (from
+    the plan's joint positions) at max_joint_speed_scale of the Panda's limits."""
+    options = TimelineOptions(max_joint_speed_scale=0.2)
+    timeline, source = MakeProMPTrajectorySource(plan, options)
+    fast, _ = MakeProMPTrajectorySource(plan, TimelineOptions(max_joint_speed_scale=10.0))
+    longer = 0
+    for timing in timeline.segments:
+        if timing.kind not in ("carry", "reach"):
+            continue
+        start = timeline.configuration_before(timing.index)
+        arms = plan.segments[timing.index].holding() if timing.kind == "carry" else (timing.arm,)
+        paths = {a: source.path(timing.index, a) for a in arms}
+        r = joint_speed_ratio(paths, start.q, plan.X_WBase, options)
+        assert r <= 1.0 + 0.05, timing
+        longer += timing.motion_s > fast.segments[timing.index].motion_s + 1e-6
+    assert longer >= 1  # the limit made some motion longer
+
+
+def test_carry_hold_wrenches_balance_the_weight_along_the_path(plan):
+    """Along a carry the schedule's wrenches balance the board's weight at the board's
+    pose on its path at every instant (the ends' certificates would not, between them)
+    and equal the certificates at both ends."""
+    timeline, source = MakeProMPTrajectorySource(plan)
+    schedule = HoldWrenchSchedule(timeline, source.CarryWrenches())
+    k = next(t.index for t in timeline.segments if t.kind == "carry")
+    timing = timeline.segments[k]
+    seg = plan.segments[k]
+    mass = plan.task.board.mass_kg
+    for tau in np.linspace(0.0, timing.motion_s, 17):
+        w = schedule.wrenches(timing.start_s + tau)
+        pose, _, _ = source.Evaluate(timing.start_s + tau, k, "left")
+        X_WG = {"left": pose_from_vector(pose)}
+        X_WB = X_WG["left"] @ np.linalg.inv(seg.grasp["left"].X_BG)
+        total = gravity_wrench(mass).copy()
+        for arm in ARMS:
+            X = X_WB @ seg.grasp[arm].X_BG
+            R = X[:3, :3]
+            total += shift_matrix(X[:3, 3], X_WB[:3, 3]) @ np.r_[R @ w[arm][:3], R @ w[arm][3:]]
+        assert np.abs(total).max() < 0.05, tau  # [N, N m]; the path is interpolated
+    end = schedule.wrenches(timing.start_s + timing.motion_s + 0.1)
+    cert = seg.stability[0].w_G
+    for arm in ARMS:
+        assert end[arm] == pytest.approx(np.asarray(cert[arm]), abs=1e-9)
+
+
+def test_a_carry_through_the_obstacle_is_reported():
+    """A carry whose end pose puts the board into the obstacle cannot be lifted clear (a
+    lift leaves the ends in place): the source says so, naming the segment and box."""
+    scenario = load_scenario()
+    task = Task(
+        BoardSpec(),
+        None,
+        (Operation("d", "drill", [0.1, 0.05, 0.01], [0, 0, -18.0], [0, 0, -1.0], 0.4),),
+    )
+    X1 = scenario.board.initial_pose().GetAsMatrix4().copy()
+    X1[:3, 3] = [0.6, 0.0, 0.125]  # the board's underside 5 mm into the obstacle's top
+    bad = hold_plan(scenario, task, carry_to=X1, carry_s=2.0)
+    model = WorkcellCollisionModel.from_scenario(scenario)
+    _, source = MakeProMPTrajectorySource(bad, collision_model=model)
+    text = " ".join(source.warnings())
+    assert "segment 0 (carry)" in text and "into the obstacle" in text
+    good = hold_plan(scenario, task)
+    _, source = MakeProMPTrajectorySource(good, collision_model=model)
+    assert source.warnings() == []

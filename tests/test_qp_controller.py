@@ -60,7 +60,7 @@ def test_ports():
     sizes = {
         "left.state": 14, "right.state": 14, "left.pose_desired": 7, "right.pose_desired": 7,
         "left.twist_desired": 6, "right.twist_desired": 6, "left.tube": 2, "right.tube": 2,
-        "grasp_state": 2, "board_state": 13, "finger_openings": 2,
+        "grasp_state": 2, "board_state": 13, "finger_openings": 2, "grasp_relative_pose": 7,
     }  # fmt: skip
     assert {system.get_input_port(i).get_name(): system.get_input_port(i).size()
             for i in range(system.num_input_ports())} == sizes  # fmt: skip
@@ -114,9 +114,40 @@ def test_one_discrete_update():
     for i, arm in enumerate(ARMS):
         assert tcp_pose(arm, q_new[7 * i : 7 * i + 7])[2, 3] > poses[arm][2, 3] - 0.01
     context.SetDiscreteState(update)
-    assert np.array_equal(system.GetOutputPort("left.position_commanded").Eval(context), q_new[:7])
+    # Between ticks the command moves along the line into q_new at qdot (discrete state,
+    # updated every 2 ms): at the tick (t = 0) it is still q, 6 ms on 60 % of the way.
+    np.testing.assert_allclose(
+        system.GetOutputPort("left.position_commanded").Eval(context), q[0], atol=1e-15
+    )
+    np.testing.assert_allclose(
+        system.Position(context, 0.006)[:7], q[0] + 0.6 * (q_new[:7] - q[0]), atol=1e-12
+    )
+    context.SetTime(0.006)
+    interpolated = system.EvalUniquePeriodicDiscreteUpdate(context)
+    np.testing.assert_allclose(
+        interpolated.get_vector(7).CopyToVector()[:7],
+        q[0] + 0.6 * (q_new[:7] - q[0]),
+        atol=1e-12,
+    )
+    assert np.array_equal(interpolated.get_vector(0).CopyToVector(), q_new)  # no tick
     assert np.array_equal(system.GetOutputPort("right.velocity_commanded").Eval(context), qdot[7:])
     assert np.array_equal(system.GetOutputPort("qp_status").Eval(context), status)
+    # The acceleration lead: a / kp on top (a = qdot / dt, from rest).
+    lead = QPController(MODEL, acceleration_lead_s2=1.0 / 900.0)
+    lead_context = lead.CreateDefaultContext()
+    lead_context.SetDiscreteState(update)
+    accel = update.get_vector(6).CopyToVector()
+    np.testing.assert_allclose(accel, qdot / 0.01, atol=1e-9)
+    np.testing.assert_allclose(
+        lead.Position(lead_context, 0.006)[:7],
+        q[0] + 0.6 * (q_new[:7] - q[0]) + accel[:7] / 900.0,
+        atol=1e-12,
+    )
+    # Without interpolation: q_new all along.
+    plain = QPController(MODEL, interpolate=False)
+    plain_context = plain.CreateDefaultContext()
+    plain_context.SetDiscreteState(update)
+    assert np.array_equal(plain.Position(plain_context, 0.006)[:7], q_new[:7])
 
 
 def _closed_loop(grasp=(1.0, 1.0)):
@@ -228,3 +259,64 @@ def test_a_failed_tick_holds_and_is_logged():
     system.GetInputPort("right.twist_desired").FixValue(context, np.zeros(6))
     simulator.AdvanceTo(0.045)
     assert system.GetOutputPort("qp_status").Eval(context)[0] == 1.0
+
+
+def test_a_failed_tick_brakes_within_the_acceleration_limits():
+    """After motion, a failed tick does not stop dead (which would ask the PID for torques
+    far beyond the limits): qdot shrinks by one factor, each joint by at most a_max dt."""
+    system = QPController(MODEL)
+    a_dt = np.tile(system.qp().params.a_max, 2) * 0.01
+    qdot_prev = np.linspace(-0.6, 0.5, 14)
+    qdot = system.BrakingVelocities(qdot_prev)
+    assert np.all(np.abs(qdot - qdot_prev) <= a_dt + 1e-12)
+    assert np.any(np.isclose(np.abs(qdot - qdot_prev), a_dt))  # as fast as allowed
+    alpha = qdot / qdot_prev
+    assert np.allclose(alpha, alpha[0]) and 0.0 < alpha[0] < 1.0  # direction kept
+    slow = np.full(14, 1e-3)  # within one tick's braking: stops
+    assert np.array_equal(system.BrakingVelocities(slow), np.zeros(14))
+    assert np.array_equal(system.BrakingVelocities(np.full(14, np.nan)), np.zeros(14))
+    # In a tick: moving, then an input that fails; the command keeps moving, slower.
+    context = system.CreateDefaultContext()
+    q = hold_configuration()
+    poses = {a: tcp_pose(a, q[i]) for i, a in enumerate(ARMS)}
+    fix_inputs(system, context, q, poses)
+    system.SetInitialPositions(context, q[0], q[1])
+    context.get_mutable_discrete_state(1).SetFromVector(qdot_prev)
+    context.get_mutable_discrete_state(5).SetFromVector([1.0, 1.0])  # held before the tick
+    system.GetInputPort("left.pose_desired").FixValue(context, np.zeros(7))
+    update = system.EvalUniquePeriodicDiscreteUpdate(context)
+    np.testing.assert_allclose(update.get_vector(1).CopyToVector(), qdot)
+    np.testing.assert_allclose(
+        update.get_vector(0).CopyToVector(), np.r_[q[0], q[1]] + 0.01 * qdot, atol=1e-15
+    )
+
+
+def test_a_weld_switching_on_reseats_the_command_and_the_grasps_fix_the_relative_pose():
+    """When the right arm's weld switches on, its q_cmd becomes its measured joint
+    positions (the weld holds the hand there), and with ``grasp_relative_pose`` connected
+    the cooperative constraint keeps that pose, not the one latched from the command."""
+    system = QPController(MODEL)
+    context = system.CreateDefaultContext()
+    q = hold_configuration()
+    poses = {a: tcp_pose(a, q[i]) for i, a in enumerate(ARMS)}
+    fix_inputs(system, context, q, poses, grasp=(1.0, 0.0))
+    stale = q[1] + 0.003  # where the approach left the command
+    system.SetInitialPositions(context, q[0], stale)
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.015)  # initialised with the right arm free; one tick
+    q_cmd = system.GetOutputPort("right.position_commanded").Eval(context)
+    assert np.abs(q_cmd - q[1]).max() > 1e-3
+    system.GetInputPort("grasp_state").FixValue(context, np.array([1.0, 1.0]))
+    X_LR = np.linalg.inv(poses["left"]) @ poses["right"]
+    X_LR[:3, 3] += [0.0, 0.0, 0.002]  # the grasps' relative pose: 2 mm off the measured
+    system.GetInputPort("grasp_relative_pose").FixValue(context, pose_vector(X_LR))
+    simulator.AdvanceTo(0.025)  # the tick at 0.02 sees the weld on
+    q_cmd = system.GetOutputPort("right.position_commanded").Eval(context)
+    assert np.abs(q_cmd - q[1]).max() < 2e-3  # reseated at the measured q (then moved)
+    simulator.AdvanceTo(1.0)
+    q_end = [
+        system.GetMyContextFromRoot(context).get_discrete_state(0).value()[7 * i : 7 * i + 7]
+        for i in range(2)
+    ]
+    rel = np.linalg.inv(tcp_pose("left", q_end[0])) @ tcp_pose("right", q_end[1])
+    np.testing.assert_allclose(rel[:3, 3], X_LR[:3, 3], atol=2e-4)

@@ -251,3 +251,53 @@ def test_diagram_command_draws_the_systems(short_files, capsys):
         assert name in text, name
     if written.suffix == ".dot":
         assert "dot -Tsvg" in capsys.readouterr().out
+
+
+def test_the_default_qp_leaves_a_hand_at_its_grasp_alone():
+    """With the simulation's QP parameters (d_safe 5 mm) and board rows (1 cm samples), a
+    free hand at its grasp, fingers open (8.4 mm from the board it straddles), stays
+    where it is; with d_safe = 1 cm the QP pushes it back out of its grasp (the bug: the
+    hand then missed its grasp)."""
+    from bimanual.core import kinematics
+    from bimanual.core.collision import WorkcellCollisionModel
+    from bimanual.core.qp import BimanualQP, QPParams
+    from bimanual.simulate import SimulationOptions, default_qp_params
+
+    plan = regrasp_plan()
+    config = plan.segments[1]  # the right hand at its new grasp, fingers open
+    base = WorkcellCollisionModel.from_scenario(load_scenario())
+    model = WorkcellCollisionModel(
+        base.board_size,
+        base.boxes,
+        base.X_WBase["left"],
+        base.X_WBase["right"],
+        board_edge_spacing=SimulationOptions().board_edge_spacing_m,
+        arm_names=base.arm_names,
+    )
+    X = {a: plan.X_WBase[a] @ kinematics.forward_kinematics(config.q[a]) for a in ARMS}
+    d = model.min_distances(config.q["left"], config.q["right"], config.X_WB, ("left",),
+                            (0.02, 0.08))["right_board"]  # fmt: skip
+    assert 0.005 < float(d) < 0.01
+
+    def tcp_speed(params):
+        qp = BimanualQP(params, model)
+        r = qp.solve(
+            config.q["left"], config.q["right"], np.zeros(14), X, {a: np.zeros(6) for a in ARMS},
+            {a: np.array([0.005, 0.002]) for a in ARMS}, ("left",), config.X_WB, (0.02, 0.08),
+        )  # fmt: skip
+        assert r.ok, r.reason
+        J = kinematics.geometric_jacobian(config.q["right"])
+        return float(np.linalg.norm((J @ r.qdot[7:])[3:]))
+
+    assert tcp_speed(default_qp_params()) < 5e-4  # [m/s]: stays (0.15 mm/s)
+    assert tcp_speed(QPParams(d_safe=0.01)) > 3e-3  # pushed out (5 mm/s)
+
+
+def test_simulation_warnings_name_what_the_paths_cannot_do(scenario):
+    """A plan whose carry puts the board into the obstacle: the result says so."""
+    task = Task(BoardSpec(), None, (DRILL,))
+    X1 = scenario.board.initial_pose().GetAsMatrix4().copy()
+    X1[:3, 3] = [0.6, 0.0, 0.125]
+    plan = hold_plan(scenario, task, carry_to=X1, carry_s=1.0)
+    sim = MakeSimulationDiagram(plan, scenario)
+    assert any("into the obstacle" in w for w in sim.promp_source.warnings())

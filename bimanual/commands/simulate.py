@@ -5,7 +5,8 @@
 
 Without ``--plan`` the task is planned first (``--planner``, ``--seed``). The metrics
 (:mod:`bimanual.core.metrics`) are printed as a table and written as one JSON object
-(atomically; NaN as null), with ``planner``, ``task`` and ``plan`` added. ``--log``
+(atomically; NaN as null), with ``planner``, ``task``, ``plan`` and ``warnings`` (what
+the simulated paths cannot do as the plan wants, also printed) added. ``--log``
 writes the simulation's log (``.npz``, from which ``bimanual.core.metrics.compute_metrics``
 recomputes every metric), ``--html`` a self-contained replay; ``--meshcat`` without
 ``--html`` serves the replay until Ctrl-C. A simulation whose checks fail still exits 0
@@ -125,12 +126,15 @@ def run(args) -> int:
         f"({result.realtime_rate:.2f}x real time)"
     )
     print(metrics_table(m))
+    for warning in result.warnings:
+        print(f"warning: {warning}")
     if not m["success"]:
         print(f"FAILED: {m['reason']}")
     out = {k: _plain(v) for k, v in m.items()}
     out["planner"] = plan.planner.get("name")
     out["task"] = str(args.task)
     out["plan"] = None if args.plan is None else str(args.plan)
+    out["warnings"] = list(result.warnings)
     atomic_write_text(args.output, json.dumps(out, indent=1) + "\n")
     written = [args.output] + [p for p in (args.log, args.html) if p is not None]
     print("wrote " + ", ".join(str(p) for p in written))

@@ -13,8 +13,10 @@ A log (the ``.npz`` that ``bimanual simulate --log`` writes, or
   ``tau_max`` (7,) [N m], ``regrasps``, ``intermediate_configurations``,
   ``planning_time_s`` (nan: unknown), ``execution_end_s`` (end of the last operation's
   window, nan: none) and ``sim_end_s`` (the simulated time reached) [s],
-  ``wall_time_s`` (nan: unknown) and ``abort_reason`` (why the simulation stopped early,
-  "" when it did not).
+  ``wall_time_s`` (nan: unknown), ``abort_reason`` (why the simulation stopped early,
+  "" when it did not), ``weld_settle_s`` [s] (below) and ``weld_on`` (k, 4): each weld
+  switched on during the run, [t [s], arm (0 left, 1 right), the TCP's distance [m] and
+  angle [rad] from its grasp then].
 
 Metrics (the keys of :func:`compute_metrics`):
 
@@ -36,8 +38,16 @@ Metrics (the keys of :func:`compute_metrics`):
   samples, arms and joints; ``max_grasp_load_utilisation`` (limit 1): the wrench each
   holding gripper applies to the board (:func:`grasp_wrenches`, from the joint-7
   reaction) against the plan's wrench box, ``max_j max(w_j / w_max_j, w_j / w_min_j)``,
-  over the samples where the arm's weld is on (not before the plant's first step, where
-  the sampled reaction reads exactly zero).
+  over the samples where the arm's weld is on.
+  Both checks leave out the samples within ``weld_settle_s`` (the log's, else
+  :data:`WELD_SETTLE_S`, 40 ms: four samples at 100 Hz) after either
+  arm's weld switches on, and at t = 0 (the initial welds, before the plant has
+  stepped): a weld
+  that switches on pulls the hand and the board together within a step or two (it is a
+  rigid constraint; the simulation lets it switch on only within 5 mm and 0.05 rad of the
+  grasp), and the reaction sampled then is that impulse, hundreds of times the box, not
+  a hold (it lasts about 10 ms with a 1 ms plant step, 30 ms with 2 ms). A hold that is
+  overloaded stays overloaded after 40 ms, so nothing else is hidden.
 - ``success``: the task completed, every check within its limit and every logged value
   finite; ``reason``: None, or why not (every failed check, "; "-separated).
 - Also: ``max_tracking_error_m.left``, ``.right`` (TCP position against the desired
@@ -61,6 +71,9 @@ BOARD_DEVIATION_LIMIT_M = 0.005
 """Largest board deviation from its planned pose during operations [m]."""
 TORQUE_UTILISATION_LIMIT = 1.0
 GRASP_LOAD_UTILISATION_LIMIT = 1.0
+WELD_SETTLE_S = 0.04
+"""Samples this soon after a weld switches on (from t = 0 for the initial welds) are left
+out of the torque and grasp load checks [s] (module docstring)."""
 
 
 def grasp_wrenches(q: np.ndarray, F_joint7: np.ndarray, X_WBase: np.ndarray) -> np.ndarray:
@@ -146,6 +159,19 @@ def path_length(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
+def weld_settling(t: np.ndarray, on: np.ndarray, settle_s: float) -> np.ndarray:
+    """Per sample, whether it lies within ``settle_s`` [s] after a weld switched on: from
+    each sample where ``on`` (T,) becomes true (the first sample too, when the weld is on
+    from the start)."""
+    t = np.asarray(t, dtype=float)
+    on = np.asarray(on, dtype=bool)
+    starts = t[on & ~np.r_[False, on[:-1]]]
+    out = np.zeros(len(t), dtype=bool)
+    for t0 in starts:
+        out |= (t >= t0 - 1e-9) & (t < t0 + settle_s - 1e-9)
+    return out
+
+
 def _scalar(log: Mapping, key: str, default=float("nan")) -> float:
     if key not in log:
         return default
@@ -202,16 +228,20 @@ def compute_metrics(log: Mapping[str, np.ndarray]) -> dict:
     m["max_board_deviation_m"] = _max(dp) if active.any() else 0.0
     m["max_board_rotation_rad"] = _max(dr) if active.any() else 0.0
 
+    grasp_state = np.asarray(log["grasp_state"]) > 0.5
+    settle = _scalar(log, "weld_settle_s", WELD_SETTLE_S)
+    settling = {a: weld_settling(t, grasp_state[:, i], settle) for i, a in enumerate(ARMS)}
+    calm = ~(settling["left"] | settling["right"])
     tau_max = np.asarray(log["tau_max"], dtype=float)
-    u_tau = {a: np.max(np.abs(np.asarray(log[f"tau_{a}"])) / tau_max, axis=1) for a in ARMS}
+    u_tau = {
+        a: np.max(np.abs(np.asarray(log[f"tau_{a}"])[calm]) / tau_max, axis=1, initial=0.0)
+        for a in ARMS
+    }
     m["max_torque_utilisation"] = max(_max(u_tau[a]) for a in ARMS)
 
-    grasp_state = np.asarray(log["grasp_state"]) > 0.5
     u_grasp = []
     for i, arm in enumerate(ARMS):
-        # A sampled reaction port reads exactly zero before the plant's first step.
-        stepped = np.any(np.asarray(log[f"F_joint7_{arm}"]) != 0.0, axis=1)
-        held = grasp_state[:, i] & stepped
+        held = grasp_state[:, i] & calm
         if held.any():
             w = grasp_wrenches(
                 np.asarray(log[f"q_{arm}"])[held],

@@ -11,9 +11,10 @@ run back to back from t = 0 in plan order; segment k lasts
   and out over ``force_ramp_s``;
 - ``carry`` and ``reach``: the motion, the longest of the plan's estimate ``duration_s``,
   ``min_motion_s`` and the time the path needs to keep its TCPs within
-  ``max_tcp_speed_m_s`` and ``max_tcp_rate_rad_s`` (found from the paths themselves:
-  :func:`bimanual.systems.promp_source.MakeProMPTrajectorySource`), then ``settle_s``
-  at rest at the segment's configuration;
+  ``max_tcp_speed_m_s`` and ``max_tcp_rate_rad_s`` and its joints within
+  ``max_joint_speed_scale`` of their velocity limits (found from the paths themselves:
+  :func:`bimanual.systems.promp_source.MakeProMPTrajectorySource`; at most
+  ``max_motion_s``), then ``settle_s`` at rest at the segment's configuration;
 - ``release``: ``load_transfer_s`` during which the weld still holds and the hold
   wrenches move the board's weight onto the arm that keeps it, then the weld switches
   off and the fingers open for ``max(duration_s, gripper_s)``;
@@ -37,8 +38,15 @@ segment carries only its operations' certificates), else the least-norm equilibr
 split (:func:`bimanual.core.statics.min_norm_hold_wrenches`, as
 :func:`bimanual.hold.HoldFeedforwardTorques`). Over segment k the nominal wrench is
 
-- ``carry``: from the previous configuration's gravity wrenches to this one's, blended
-  with the minimum-jerk profile of the motion's time;
+- ``carry``: with the wrenches along its path (``carry_wrenches``, from
+  :func:`bimanual.systems.promp_source.carry_hold_wrenches`: at each sample of the board's
+  path the split that balances its weight there, :func:`box_weighted_hold_wrenches`),
+  plus the self-equilibrated differences to the previous configuration's gravity
+  wrenches and to this one's, blended out and in with the minimum-jerk profile of the
+  motion's time: in equilibrium at every pose and equal to the certificates at both
+  ends (the blend of the two ends' wrenches alone does not balance a board that turns
+  between them: its weight loads the grasps in other directions). Without them, the
+  minimum-jerk blend of the two ends' gravity wrenches;
 - ``grasp``: unchanged from the previous segment (the arm holds only from the end);
 - ``release``: this configuration's (the released arm's is zero);
 - ``operate``: ``(1 - s) w_gravity + s w_h`` while operation h acts with ramp factor s
@@ -64,6 +72,7 @@ torques J^T w.
     - left.hold_wrench
     - right.hold_wrench
     - finger_openings
+    - grasp_relative_pose
 
 Ports:
     grasp_state: (2,) [left holds, right holds], 1 while the arm's weld is on, else 0.
@@ -79,6 +88,9 @@ Ports:
         (0.08 m) otherwise. A hand that is letting go or taking a grasp straddles the
         board's edge by design; with its fingers taken as open it clears the board
         (instead of penetrating it, which no joint velocity can undo in one tick).
+    grasp_relative_pose: (7,) [p (3) [m], quaternion wxyz (4)] of the right grasp in the
+        left one, ``X_BG_left^-1 X_BG_right``, while both arms' welds are on (the pose the
+        welds hold the two TCPs in); zeros otherwise.
 """
 
 from __future__ import annotations
@@ -95,6 +107,7 @@ from pydrake.systems.framework import (
     EventStatus,
     LeafSystem,
 )
+from scipy.spatial.transform import Rotation
 
 from ..core import panda, statics
 from ..core.demonstrations import minimum_jerk
@@ -113,6 +126,15 @@ class TimelineOptions:
         min_motion_s: shortest carry or reach motion [s].
         max_tcp_speed_m_s: largest TCP speed along a carry or reach path [m/s].
         max_tcp_rate_rad_s: largest TCP angular speed along a carry or reach path [rad/s].
+        max_joint_speed_scale: largest joint speed along a carry or reach, as a fraction
+            of the Panda's joint velocity limits (estimated by differential IK along the
+            paths from the plan's joint positions,
+            :func:`bimanual.systems.promp_source.joint_speed_ratio`); the QP may use half
+            of the limits (``QPParams.velocity_scale``), the rest is its margin to
+            correct errors.
+        max_motion_s: longest carry or reach motion [s]: a path whose speeds would need
+            more gets this (and a warning, :meth:`bimanual.systems.promp_source.
+            ProMPTrajectorySource.warnings`).
         settle_s: rest at the end of a carry or reach [s].
         gripper_s: shortest finger closing or opening [s].
         load_transfer_s: load transfer before a release, and longest blend of the hold
@@ -123,6 +145,8 @@ class TimelineOptions:
     min_motion_s: float = 1.0
     max_tcp_speed_m_s: float = 0.3
     max_tcp_rate_rad_s: float = 1.0
+    max_joint_speed_scale: float = 0.35
+    max_motion_s: float = 30.0
     settle_s: float = 0.3
     gripper_s: float = 0.5
     load_transfer_s: float = 0.3
@@ -133,7 +157,8 @@ class TimelineOptions:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"TimelineOptions.{name} must be >= 0, got {value}")
-        for name in ("min_motion_s", "gripper_s", "max_tcp_speed_m_s", "max_tcp_rate_rad_s"):
+        positive = ("min_motion_s", "gripper_s", "max_tcp_speed_m_s", "max_tcp_rate_rad_s")
+        for name in (*positive, "max_joint_speed_scale", "max_motion_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"TimelineOptions.{name} must be positive")
 
@@ -357,6 +382,44 @@ def least_norm_hold_wrenches(
     return out
 
 
+def box_weighted_hold_wrenches(
+    X_WB: np.ndarray, X_BG: np.ndarray, board_mass_kg: float, scale: np.ndarray
+) -> np.ndarray:
+    """The grippers' wrenches w_G [N m, N] (each in its grasp frame, about its TCP) that
+    hold the board against gravity at poses X_WB (n, 4, 4), with the smallest sum of
+    squares of ``w / scale`` (``scale`` (6,), e.g. the wrench box's half-widths): unique
+    and smooth in the pose (unlike the stability LP's min-max wrenches, which jump between
+    equally good corners).
+
+    Args:
+        X_WB: (n, 4, 4) board poses.
+        X_BG: (k, 4, 4) the grasps, k = 1 or 2.
+        board_mass_kg: [kg].
+        scale: (6,) [N m, N].
+
+    Returns:
+        (n, k, 6).
+    """
+    X_WB = np.asarray(X_WB, dtype=float).reshape(-1, 4, 4)
+    X_BG = np.asarray(X_BG, dtype=float).reshape(-1, 4, 4)
+    n, k = len(X_WB), len(X_BG)
+    X_WG = np.einsum("nij,kjl->nkil", X_WB, X_BG)
+    R = X_WG[..., :3, :3]  # (n, k, 3, 3)
+    r = X_WG[..., :3, 3] - X_WB[:, None, :3, 3]  # grasp minus COM
+    rx = np.zeros((n, k, 3, 3))
+    rx[..., 0, 1], rx[..., 0, 2], rx[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+    rx[..., 1, 0], rx[..., 2, 0], rx[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    A = np.zeros((n, k, 6, 6))
+    A[..., :3, :3] = R
+    A[..., :3, 3:] = rx @ R
+    A[..., 3:, 3:] = R
+    M = (A * np.asarray(scale, dtype=float)).transpose(0, 2, 1, 3).reshape(n, 6, 6 * k)
+    b = np.broadcast_to(-statics.gravity_wrench(board_mass_kg), (n, 6))
+    y = np.linalg.solve(M @ M.transpose(0, 2, 1), b[..., None])
+    z = (M.transpose(0, 2, 1) @ y)[..., 0]
+    return z.reshape(n, k, 6) * np.asarray(scale, dtype=float)
+
+
 def _certificate_wrenches(config: Configuration, operation: str | None) -> dict | None:
     """The holding arms' w_G of the certificate for ``operation`` (None: gravity)."""
     for cert in config.stability:
@@ -376,10 +439,28 @@ def _same_hold(a: Configuration, b: Configuration) -> bool:
 
 
 class HoldWrenchSchedule:
-    """The hold wrench of each arm over time (module docstring), evaluable at any t."""
+    """The hold wrench of each arm over time (module docstring), evaluable at any t.
 
-    def __init__(self, timeline: PlanTimeline):
+    Args:
+        timeline: the plan's timeline.
+        carry_wrenches: per carry segment, wrenches along its motion, (t (n,) [s] from the
+            segment's start, w_G (n, 2, 6) per plan arm), interpolated linearly in time
+            instead of the blend of the two ends' gravity wrenches (which do not balance
+            the board's weight at the poses between them: a board that turns in a carry
+            loads its grasps in other directions; :func:`bimanual.systems.promp_source.
+            carry_hold_wrenches`).
+    """
+
+    def __init__(
+        self,
+        timeline: PlanTimeline,
+        carry_wrenches: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
+    ):
         self.timeline = timeline
+        self._carry = {
+            int(k): (np.asarray(t, dtype=float), np.asarray(w, dtype=float))
+            for k, (t, w) in (carry_wrenches or {}).items()
+        }
         plan = timeline.plan
         mass = plan.task.board.mass_kg
         load = timeline.options.load_transfer_s
@@ -404,7 +485,19 @@ class HoldWrenchSchedule:
         self._ops: list[list[dict]] = []
         for timing, seg in zip(timeline.segments, plan.segments, strict=True):
             g_here = gravity(seg, (prev_config, g_prev))
-            if seg.kind == "carry":
+            if seg.kind == "carry" and timing.index in self._carry:
+                # The path's wrenches plus the internal (self-equilibrated) differences to
+                # the certified ends, blended: in equilibrium at every pose, and equal to
+                # the previous configuration's wrenches at the start, this one's at the end.
+                t_path, w_path = self._carry[timing.index]
+                start, end = g_prev, g_here
+                m = minimum_jerk(t_path / timing.motion_s)[:, None]
+                corrected = w_path.copy()
+                for i, a in enumerate(ARMS):
+                    corrected[:, i] += (1.0 - m) * (start[a] - w_path[0, i])
+                    corrected[:, i] += m * (end[a] - w_path[-1, i])
+                self._carry[timing.index] = (t_path, corrected)
+            elif seg.kind == "carry":
                 start, end = g_prev, g_here
             elif seg.kind == "grasp":
                 start = end = end_prev
@@ -441,7 +534,12 @@ class HoldWrenchSchedule:
         k = tl.segment_at(t)
         timing = tl.segments[k]
         tau = t - timing.start_s
-        if timing.kind == "carry":
+        if timing.kind == "carry" and k in self._carry:
+            ts, ws = self._carry[k]
+            j = int(np.clip(np.searchsorted(ts, tau, side="right") - 1, 0, len(ts) - 2))
+            a = float(np.clip((tau - ts[j]) / (ts[j + 1] - ts[j]), 0.0, 1.0))
+            w = {arm: (1.0 - a) * ws[j, i] + a * ws[j + 1, i] for i, arm in enumerate(ARMS)}
+        elif timing.kind == "carry":
             m = float(minimum_jerk(tau / timing.motion_s))
             w = {a: (1.0 - m) * self._start[k][a] + m * self._end[k][a] for a in ARMS}
         else:
@@ -468,15 +566,22 @@ class GraspPlanner(LeafSystem):
         plan: the plan.
         timeline: its timeline (default: ``PlanTimeline(plan)``).
         period_s: update period of the finger commands [s].
+        carry_wrenches: the hold wrenches along carries (:class:`HoldWrenchSchedule`).
     """
 
-    def __init__(self, plan: Plan, timeline: PlanTimeline | None = None, period_s: float = 0.01):
+    def __init__(
+        self,
+        plan: Plan,
+        timeline: PlanTimeline | None = None,
+        period_s: float = 0.01,
+        carry_wrenches: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
+    ):
         super().__init__()
         self._plan = plan
         self._timeline = timeline or PlanTimeline(plan)
         if self._timeline.plan is not plan:
             raise ValueError("the timeline belongs to another plan")
-        self._wrenches = HoldWrenchSchedule(self._timeline)
+        self._wrenches = HoldWrenchSchedule(self._timeline, carry_wrenches)
         self._thickness = float(plan.task.board.size_m[2])
         time_only = {self.time_ticket()}
         self._grasp_state_port = self.DeclareVectorOutputPort(
@@ -513,6 +618,15 @@ class GraspPlanner(LeafSystem):
 
         self.DeclareVectorOutputPort(
             "finger_openings", 2, self.CalcFingerOpenings, prerequisites_of_calc=time_only
+        )
+        self._X_BG = {a: {} for a in ARMS}
+        for config in (plan.initial, *plan.segments):
+            for arm in ARMS:
+                g = config.grasp[arm]
+                if g is not None:
+                    self._X_BG[arm][g.id] = np.asarray(g.X_BG, dtype=float)
+        self.DeclareVectorOutputPort(
+            "grasp_relative_pose", 7, self.CalcGraspRelativePose, prerequisites_of_calc=time_only
         )
 
     # Accessors --------------------------------------------------------------------------
@@ -558,6 +672,22 @@ class GraspPlanner(LeafSystem):
     def CalcFingerOpenings(self, context: Context, output: BasicVector) -> None:
         held = self.GraspState(context.get_time())
         output.SetFromVector(np.where(held > 0.5, self._thickness, OPEN_OPENING_M))
+
+    def GraspRelativePose(self, t: float) -> np.ndarray | None:
+        """X_BG_left^-1 X_BG_right (4, 4) of the welds on at time t [s], None unless both
+        arms' welds are on."""
+        on = self._timeline.welds_at(t)
+        if on["left"] is None or on["right"] is None:
+            return None
+        return np.linalg.inv(self._X_BG["left"][on["left"]]) @ self._X_BG["right"][on["right"]]
+
+    def CalcGraspRelativePose(self, context: Context, output: BasicVector) -> None:
+        X = self.GraspRelativePose(context.get_time())
+        if X is None:
+            output.SetFromVector(np.zeros(7))
+            return
+        quat = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
+        output.SetFromVector(np.r_[X[:3, 3], quat])
 
     def CalcSegment(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self._timeline.segment_at(context.get_time())))

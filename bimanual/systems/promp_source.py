@@ -2,10 +2,13 @@
 
 Paths (computed once, on construction, for every segment and arm)
 -----------------------------------------------------------------
-- ``carry``: the board follows the imitation path (:func:`bimanual.core.promp.imitation_path`,
-  the ProMP re-targeted by dual quaternions, paper Sec. III-E) from the previous
-  configuration's board pose to this segment's, over the timeline's motion time, then
-  rests. Each holding arm's TCP follows ``X_WG(t) = X_WB(t) X_BG``, its twist
+- ``carry``: the board's origin follows the imitation path
+  (:func:`bimanual.core.promp.imitation_path`, the ProMP re-targeted by dual quaternions,
+  paper Sec. III-E) of the translation from the previous configuration's board pose to
+  this segment's, and the board turns about its origin, about one fixed axis, the shorter
+  way, at the imitation path's progress (:func:`board_samples`; a screw motion would swing
+  a turning board's edges much wider), over the timeline's motion time, then rests. Each
+  holding arm's TCP follows ``X_WG(t) = X_WB(t) X_BG``, its twist
   ``V_WG = [w_WB; v_WB + w_WB x (p_WG - p_WB)]``: the grasps' relative pose is fixed, so
   a two-arm carry is consistent (cooperative motion). The tube is the board's. Given
   the workcell's static boxes, the board's path is lifted by a bell-shaped vertical
@@ -14,17 +17,36 @@ Paths (computed once, on construction, for every segment and arm)
   imitation path alone can sweep a tilting board through the obstacle.
 - ``reach``: the free arm's TCP goes from its pose at the segment's start (forward
   kinematics of the previous configuration) back along its grasp's approach axis by
-  ``approach_distance_m`` if it has just released the board, then along the imitation path
+  ``approach_distance_m`` if it has just released the board, then along the middle part
   to the pre-grasp pose ``X_WG_grasp Trans(0, 0, -approach_distance_m)`` (offset back
   along z_G, the approach axis), then straight in to the grasp of the next (``grasp``)
   segment; the retreat and the approach take ``approach_s`` each (at most a quarter of
-  the motion), timed by the minimum-jerk profile. Given the workcell, the imitation part
-  detours by a bell-shaped offset along the board's normal (up or down, the smallest
-  that works) until the open hand's collision spheres clear the board and the static
-  boxes by ``board_clearance_m`` (:func:`reach_detour`): a hand going to another edge
-  passes over or under the board instead of through it.
+  the motion, longer where the joints need it), timed by the minimum-jerk profile. The
+  middle part (``PathOptions.reach_path``) is the imitation path of the TCP's origin,
+  the hand turning the way the arm's joints go between the plan's configurations
+  (:func:`joint_turn`: a hand that turns by about pi, to a grasp of the other flip, has
+  two ways, and the shorter one of a dual-quaternion path is a toss-up that can drive
+  joint 7 into its limit), or, when the arm following that path from the plan's joint
+  positions would run into a joint limit (:func:`follow_path`), the forward kinematics
+  of its joints moving straight between the plan's configurations
+  (:func:`joint_samples`). Given the workcell, the middle part detours by a bell-shaped
+  offset along the board's normal (up or down, the smallest that works) until the open
+  hand's collision spheres clear the board and the static boxes, and the arm the board,
+  by ``board_clearance_m`` (:func:`reach_detour`): a hand going to another edge passes
+  over or under the board instead of through it.
 - everything else is constant: a holding arm at ``X_WB X_BG`` of the segment's
   configuration, a free arm at the forward kinematics of its joint positions.
+
+Timing (:func:`MakeProMPTrajectorySource`): each carry and reach gets at least the time
+that keeps its TCPs within the timeline's speed limits and its joints, following the
+paths from the plan's joint positions by differential IK (:func:`follow_path`), within
+``max_joint_speed_scale`` of the Panda's velocity limits. Along a carry the hold wrenches
+balance the board's weight at its pose on the path (:func:`carry_hold_wrenches`, for the
+GraspPlanner). What the paths cannot do as the plan wants is reported
+(:meth:`ProMPTrajectorySource.warnings`): a carry whose board passes into an obstacle
+even lifted, a retreat or pre-grasp pose out of reach, an arm that runs into a joint
+limit following its path (the plan's next configuration on another IK branch), a motion
+that would need more than ``max_motion_s``.
 
 The demonstrations' TCP points down (``bimanual.core.demonstrations``), and the ProMP's
 shape is expressed in the goal's frame. So the path of a frame F (the board B for a carry,
@@ -81,9 +103,9 @@ from ..core.collision import (
     sphere_box_signed_distance,
 )
 from ..core.demonstrations import minimum_jerk, synthetic_demonstrations
-from ..core.plan import ARMS, Configuration, Plan, PlanError
+from ..core.plan import ARMS, Configuration, Plan
 from ..core.promp import GlobalPathOptions, ProMP, imitation_path
-from .grasp_planner import PlanTimeline, SegmentTiming, TimelineOptions
+from .grasp_planner import OPEN_OPENING_M, PlanTimeline, SegmentTiming, TimelineOptions
 
 R_DEMO = np.diag([1.0, -1.0, -1.0])
 """RotX(pi): the demonstrated TCP orientation the paths are made for (z down)."""
@@ -112,6 +134,13 @@ class PathOptions:
         max_detour_m: largest detour of a reach, along the board's normal, with which the
             open hand keeps ``board_clearance_m`` from the board and the static boxes [m].
         lift_step_m: the lifts and detours tried are multiples of this [m].
+        reach_path: the middle part of a reach (between the retreat and the approach):
+            ``"imitation"``, the TCP follows the imitation path (module docstring);
+            ``"joint"``, the arm's joints move straight between the plan's joint positions
+            (their IK solutions at the retreat and the pre-grasp pose nearest to them),
+            which an arm can always follow within its joint limits; ``"auto"``, the
+            imitation path unless the arm, following it from the plan's joint positions
+            (:func:`follow_path`), runs into a joint limit.
     """
 
     global_path: GlobalPathOptions = field(
@@ -124,8 +153,13 @@ class PathOptions:
     max_lift_m: float = 0.2
     max_detour_m: float = 0.3
     lift_step_m: float = 0.01
+    reach_path: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.reach_path not in ("auto", "imitation", "joint"):
+            raise ValueError(
+                f"reach_path must be 'auto', 'imitation' or 'joint', got {self.reach_path!r}"
+            )
         if not (self.approach_distance_m >= 0.0 and self.approach_s > 0.0):
             raise ValueError("approach_distance_m must be >= 0 and approach_s > 0")
         if not (
@@ -217,21 +251,93 @@ def imitation_samples(
     X_WF_goal: np.ndarray,
     duration_s: float,
     options: PathOptions,
+    turn: float | None = None,
 ) -> SampledPath:
     """The imitation path of a frame F from X_WF_start to X_WF_goal (module docstring:
-    made for the frame A, z down at the goal, fixed on F)."""
+    made for the frame A, z down at the goal, fixed on F).
+
+    With ``turn`` [rad] the rotation is made apart from the translation: F's origin follows
+    the imitation path of the pure translation (F at its goal orientation at both ends),
+    and F turns about the fixed axis u of ``R_start^T R_goal`` (angle theta in [0, pi]) by
+    the signed angle ``turn`` (theta, or theta - 2 pi: the other way round), at the
+    imitation path's own progress minimum_jerk(z(t)) (:func:`joint_turn` picks the way).
+    A dual-quaternion path always takes the shorter way, which for a hand that turns by
+    about pi (a grasp of the other flip) is a toss-up and may drive the wrist into its
+    joint limit.
+    """
     R_FA = X_WF_goal[:3, :3].T @ R_DEMO
     X_FA = np.eye(4)
     X_FA[:3, :3] = R_FA
     n = max(101, int(np.ceil(options.samples_per_s * duration_s)) + 1)
+    X_start = X_WF_start
+    if turn is not None:
+        X_start = X_WF_goal.copy()
+        X_start[:3, 3] = X_WF_start[:3, 3]
     path = imitation_path(
-        promp, X_WF_start @ X_FA, X_WF_goal @ X_FA, duration_s, n, options.global_path
+        promp, X_start @ X_FA, X_WF_goal @ X_FA, duration_s, n, options.global_path
     )
     X_WF = path.X_WG @ np.linalg.inv(X_FA)
+    V = path.V_WG.copy()
+    if turn is not None:
+        R0 = X_WF_start[:3, :3]
+        rel = Rotation.from_matrix(R0.T @ X_WF_goal[:3, :3]).as_rotvec()
+        theta = float(np.linalg.norm(rel))
+        if theta > 1e-9:
+            u = rel / theta
+            z, zdot = path.phase(path.t)
+            m = minimum_jerk(z)
+            mdot = 30.0 * z**2 * (1.0 - z) ** 2 * zdot
+            X_WF[:, :3, :3] = R0 @ Rotation.from_rotvec(np.outer(float(turn) * m, u)).as_matrix()
+            V[:, :3] = np.outer(float(turn) * mdot, R0 @ u)
+        else:
+            X_WF[:, :3, :3] = R0
+            V[:, :3] = 0.0
     # The ends exactly (the dual-quaternion round trip is exact to ~1e-16).
     X_WF[0], X_WF[-1] = X_WF_start, X_WF_goal
     tube = np.column_stack([path.tube[:, :3].min(axis=1), path.tube[:, 3:].min(axis=1)])
-    return SampledPath(path.t.copy(), X_WF, path.V_WG.copy(), tube)
+    return SampledPath(path.t.copy(), X_WF, V, tube)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """The angle [rad] in [0, pi] of a rotation (3, 3)."""
+    return float(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
+
+
+def joint_turn(
+    X_WBase: np.ndarray,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    R_start: np.ndarray,
+    R_goal: np.ndarray,
+    n: int = 64,
+) -> float:
+    """The signed angle [rad] by which an arm's TCP turns from R_start to R_goal when its
+    joints move straight from q_start to q_goal: of the two ways about the axis u of
+    ``R_start^T R_goal`` (theta in [0, pi], or theta - 2 pi), the one nearer to the TCP's
+    rotation about u summed along the joint path (the way the arm can turn within its
+    joint limits; :func:`imitation_samples`).
+
+    Args:
+        X_WBase: the arm's base pose (4, 4).
+        q_start, q_goal: joint positions (7,) [rad].
+        R_start, R_goal: the TCP's rotations (3, 3) in the world at the ends of the path.
+        n: samples of the joint path.
+    """
+    rel = Rotation.from_matrix(R_start.T @ R_goal).as_rotvec()
+    theta = float(np.linalg.norm(rel))
+    if theta < 1e-9:
+        return 0.0
+    u_W = R_start @ (rel / theta)
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    q = (1.0 - s) * np.asarray(q_start, dtype=float) + s * np.asarray(q_goal, dtype=float)
+    R = X_WBase[:3, :3] @ kinematics.forward_kinematics(q)[:, :3, :3]
+    # The rotation increments in the world frame, projected onto u (in the world: the
+    # fixed axis of the turn).
+    steps = Rotation.from_matrix(np.einsum("nij,nkj->nik", R[1:], R[:-1])).as_rotvec()
+    swept = float((steps @ u_W).sum())
+    return (
+        theta if abs(swept - theta) <= abs(swept - (theta - 2.0 * np.pi)) else theta - 2.0 * np.pi
+    )
 
 
 def straight_samples(
@@ -266,11 +372,14 @@ def board_samples(
     options: PathOptions,
     lift_m: float = 0.0,
 ) -> SampledPath:
-    """The board's carry path: its imitation path raised by ``lift_m`` b(t / duration_s)
-    along the world's z, b(tau) = 64 tau^3 (1 - tau)^3 (peak 1 mid-way; value, slope and
-    curvature zero at both ends, so the path still starts and ends at rest on the plan's
-    poses)."""
-    board = imitation_samples(promp, X_WB_start, X_WB_goal, duration_s, options)
+    """The board's carry path: its origin on the imitation path, the board turning about
+    it the shorter way (:func:`imitation_samples` with ``turn`` the angle of
+    ``R_start^T R_goal``: a screw motion would swing a turning board's edges much wider),
+    raised by ``lift_m`` b(t / duration_s) along the world's z, b(tau) = 64 tau^3
+    (1 - tau)^3 (peak 1 mid-way; value, slope and curvature zero at both ends, so the path
+    still starts and ends at rest on the plan's poses)."""
+    turn = rotation_angle(X_WB_start[:3, :3].T @ X_WB_goal[:3, :3])
+    board = imitation_samples(promp, X_WB_start, X_WB_goal, duration_s, options, turn)
     return with_offset(board, np.array([0.0, 0.0, float(lift_m)]))
 
 
@@ -385,6 +494,87 @@ def carry_samples(
     return out
 
 
+@dataclass(frozen=True)
+class ReachJoints:
+    """The plan's joint positions around a reach of one arm.
+
+    Attributes:
+        X_WBase: the arm's base pose (4, 4).
+        q_start: its joint positions at the reach's start (7,) [rad].
+        q_goal: at the reach's goal (the next grasp's, or the segment's) (7,) [rad].
+    """
+
+    X_WBase: np.ndarray
+    q_start: np.ndarray
+    q_goal: np.ndarray
+
+
+def ik_near(X_BaseG: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """The IK solution (7,) [rad] of the TCP pose X_BaseG (in the arm's base) nearest to
+    q_ref: at q_ref's q7 if a branch is feasible there (:func:`bimanual.core.kinematics.
+    inverse_kinematics`), else over sampled q7 (:func:`bimanual.core.kinematics.best_ik`
+    with q_ref), else q_ref itself."""
+    q_ref = np.asarray(q_ref, dtype=float)
+    sols = np.asarray(kinematics.inverse_kinematics(X_BaseG, q_ref[6], q_ref[0])).reshape(-1, 7)
+    ok = np.isfinite(sols).all(axis=1)
+    ok &= (sols >= panda.Q_MIN).all(axis=1) & (sols <= panda.Q_MAX).all(axis=1)
+    if ok.any():
+        sols = sols[ok]
+        return sols[np.argmin(np.abs(sols - q_ref).max(axis=1))]
+    q, found = kinematics.best_ik(X_BaseG, q_ref=q_ref, tie_rtol=1.0)
+    return np.asarray(q, dtype=float) if bool(found) else q_ref.copy()
+
+
+def joint_samples(
+    X_WBase: np.ndarray,
+    q_a: np.ndarray,
+    q_b: np.ndarray,
+    duration_s: float,
+    options: PathOptions,
+) -> SampledPath:
+    """The TCP path (world frame) of the joints moving straight from q_a to q_b, timed by
+    the minimum-jerk profile: X = X_WBase FK(q(t)), V = J(q) qdot (rotated into the
+    world); the tube is the floor (a joint path has no covariance)."""
+    n = max(101, int(np.ceil(options.samples_per_s * duration_s)) + 1)
+    tau = np.linspace(0.0, 1.0, n)
+    s = minimum_jerk(tau)
+    ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / duration_s
+    dq = np.asarray(q_b, dtype=float) - np.asarray(q_a, dtype=float)
+    q = np.asarray(q_a, dtype=float) + s[:, None] * dq
+    X_B, J = kinematics.pose_and_jacobian(q)
+    X = X_WBase @ X_B
+    V_B = np.einsum("nij,j->ni", J, dq) * ds[:, None]
+    R = X_WBase[:3, :3]
+    V = np.hstack([V_B[:, :3] @ R.T, V_B[:, 3:] @ R.T])
+    return SampledPath(duration_s * tau, X, V, np.repeat(_floor_tube(options)[None], n, axis=0))
+
+
+def _reach_middle(
+    promp: ProMP,
+    X_a: np.ndarray,
+    X_b: np.ndarray,
+    duration_s: float,
+    options: PathOptions,
+    joints: ReachJoints | None,
+) -> SampledPath:
+    """A reach's middle part from X_a (after the retreat) to X_b (before the approach):
+    ``options.reach_path`` "joint" (with ``joints``): :func:`joint_samples` between the IK
+    solutions of X_a and X_b nearest to the plan's joint positions (:func:`ik_near`);
+    "imitation": :func:`imitation_samples`, turning the way the joints go
+    (:func:`joint_turn`) when ``joints`` are given."""
+    if joints is None:
+        return imitation_samples(promp, X_a, X_b, duration_s, options)
+    T_inv = np.linalg.inv(joints.X_WBase)
+    if options.reach_path == "joint":
+        q_a = ik_near(T_inv @ X_a, joints.q_start)
+        q_b = ik_near(T_inv @ X_b, joints.q_goal)
+        path = joint_samples(joints.X_WBase, q_a, q_b, duration_s, options)
+        path.X[0], path.X[-1] = X_a, X_b  # exact ends (the IK's error is ~1e-12)
+        return path
+    turn = joint_turn(joints.X_WBase, joints.q_start, joints.q_goal, X_a[:3, :3], X_b[:3, :3])
+    return imitation_samples(promp, X_a, X_b, duration_s, options, turn)
+
+
 def reach_detour(
     promp: ProMP,
     X_WG_start: np.ndarray,
@@ -395,16 +585,26 @@ def reach_detour(
     *,
     retreat: bool,
     approach: bool,
+    joints: ReachJoints | None = None,
+    arm_clearance=None,
 ) -> np.ndarray:
-    """The detour (3,) [m] of a reach's imitation part: along +-``normal`` (the board's
-    normal), the smallest multiple of ``lift_step_m`` (at most ``max_detour_m``) with which
-    the open hand's collision spheres keep ``board_clearance_m`` from ``boxes`` (the board
-    and the static boxes), or less where the part's own ends are closer; +normal wins a
-    tie, and without a clearing detour the one of the largest clearance is taken."""
+    """The detour (3,) [m] of a reach's middle part (:func:`_reach_middle`): along
+    +-``normal`` (the board's normal), the smallest multiple of ``lift_step_m`` (at most
+    ``max_detour_m``) with which the open hand's collision spheres keep
+    ``board_clearance_m`` from ``boxes`` (the board and the static boxes), and so does the
+    arm (``arm_clearance(X_WG)``: per TCP pose (n, 4, 4) of the path, the arm's smallest
+    distance to the board; None: not checked), or less where the part's own ends are
+    closer; +normal wins a tie, and without a clearing detour the one of the largest
+    clearance is taken."""
     X_a, X_b = _reach_ends(X_WG_start, X_WG_goal, options, retreat, approach)
-    base = imitation_samples(promp, X_a, X_b, 1.0, options)
+    base = _reach_middle(promp, X_a, X_b, 1.0, options, joints)
     bell = _bell(base.t / base.t[-1])
-    ends = hand_clearance(np.stack([X_a, X_b]), boxes)
+
+    def clearance(X: np.ndarray) -> np.ndarray:
+        d = hand_clearance(X, boxes)
+        return d if arm_clearance is None else np.minimum(d, arm_clearance(X))
+
+    ends = clearance(np.stack([X_a, X_b]))
     need = min(options.board_clearance_m, float(ends.min())) - 1e-6
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     if n[2] < 0.0:
@@ -415,7 +615,7 @@ def reach_detour(
         for sign in (1.0, -1.0) if h > 0 else (1.0,):
             offset = sign * h * n
             X[:, :3, 3] = base.X[:, :3, 3] + np.outer(bell, offset)
-            d = float(hand_clearance(X, boxes).min())
+            d = float(clearance(X).min())
             if d >= need:
                 return offset
             if d > best_d + 1e-9:
@@ -423,12 +623,51 @@ def reach_detour(
     return best
 
 
+class ArmBoardClearance:
+    """The reaching arm's smallest distance to the board along TCP poses (n, 4, 4) [m]: the
+    arm's joint positions along them from :func:`follow_path` (from ``joints.q_start``),
+    the collision model's ``{arm}_board`` distance with the other arm holding (the free
+    arm's fingers open). A reach whose elbow sweeps the board would have the QP push the
+    board, and with it the arm that holds it alone, out of the way."""
+
+    def __init__(self, model: WorkcellCollisionModel, plan: Plan, timing, joints, seg):
+        self._model = model
+        self._arm = timing.arm
+        self._other = "right" if timing.arm == "left" else "left"
+        self._joints = joints
+        self._q_other = np.asarray(seg.q[self._other], dtype=float)
+        self._X_WB = np.asarray(seg.X_WB, dtype=float)
+        self._held = seg.holding()
+        self._fingers = tuple(
+            OPEN_OPENING_M if a == self._arm else float(plan.task.board.size_m[2]) for a in ARMS
+        )
+
+    def __call__(self, X_WG: np.ndarray) -> np.ndarray:
+        X_WG = np.asarray(X_WG, dtype=float).reshape(-1, 4, 4)
+        path = SampledPath(np.arange(len(X_WG), dtype=float), X_WG, np.zeros((len(X_WG), 6)),
+                           np.zeros((len(X_WG), 2)))  # fmt: skip
+        q = follow_path(self._joints.X_WBase, self._joints.q_start, path, max_steps=40).q
+        idx = np.round(np.linspace(0, len(X_WG) - 1, len(q))).astype(int)
+        q_other = np.broadcast_to(self._q_other, q.shape)
+        qs = (q, q_other) if self._arm == "left" else (q_other, q)
+        d = self._model.min_distances(*qs, self._X_WB, self._held, self._fingers)
+        d = d[f"{self._arm}_board"]
+        out = np.full(len(X_WG), np.inf)
+        out[idx] = d
+        return out
+
+
 def _reach_ends(X_WG_start, X_WG_goal, options: PathOptions, retreat: bool, approach: bool):
-    """The ends of a reach's imitation part: after the retreat, before the approach."""
+    """The ends of a reach's middle part: after the retreat, before the approach."""
     d = options.approach_distance_m
     X_a = _offset_back(X_WG_start, d) if retreat and d > 0 else X_WG_start
     X_b = _offset_back(X_WG_goal, d) if approach and d > 0 else X_WG_goal
     return X_a, X_b
+
+
+def _straight_s(duration_s: float, options: PathOptions) -> float:
+    """Time of a reach's retreat and of its approach [s]."""
+    return min(options.approach_s, 0.25 * duration_s)
 
 
 def reach_samples(
@@ -441,11 +680,13 @@ def reach_samples(
     retreat: bool,
     approach: bool,
     detour_m: np.ndarray | None = None,
+    joints: ReachJoints | None = None,
 ) -> SampledPath:
-    """The free arm's reach (module docstring): [retreat,] imitation path (shifted by the
-    bell-shaped ``detour_m`` (3,) [m], :func:`with_offset`), [approach]."""
+    """The free arm's reach (module docstring): [retreat,] middle part
+    (:func:`_reach_middle`, shifted by the bell-shaped ``detour_m`` (3,) [m],
+    :func:`with_offset`), [approach]."""
     d = options.approach_distance_m
-    straight_s = min(options.approach_s, 0.25 * duration_s)
+    straight_s = _straight_s(duration_s, options)
     parts = []
     X_a = X_WG_start
     if retreat and d > 0:
@@ -454,7 +695,7 @@ def reach_samples(
         X_a = X_r
     X_b = _offset_back(X_WG_goal, d) if approach and d > 0 else X_WG_goal
     middle_s = duration_s - straight_s * (int(retreat and d > 0) + int(approach and d > 0))
-    middle = imitation_samples(promp, X_a, X_b, middle_s, options)
+    middle = _reach_middle(promp, X_a, X_b, middle_s, options, joints)
     parts.append(middle if detour_m is None else with_offset(middle, detour_m))
     if approach and d > 0:
         parts.append(straight_samples(X_b, X_WG_goal, straight_s, options))
@@ -507,6 +748,7 @@ def segment_paths(
             retreat=retreat,
             approach=approach,
             detour_m=offset,
+            joints=_reach_joints(plan, timeline, timing),
         )
     for arm in ARMS:
         if arm not in here:
@@ -525,6 +767,100 @@ def _reach_setup(plan: Plan, timeline: PlanTimeline, timing: SegmentTiming):
     retreat = released and timeline.segments[k - 1].arm == arm
     start = _released_grasp_pose(timeline, k - 1) if retreat else tcp_pose_W(plan, prev, arm)
     return start, goal, retreat, approach
+
+
+def _reach_joints(plan: Plan, timeline: PlanTimeline, timing: SegmentTiming) -> ReachJoints:
+    """The plan's joint positions of a reach's arm at its start and at its goal (the next
+    grasp's when it approaches one, else the segment's)."""
+    k, arm = timing.index, timing.arm
+    nxt = plan.segments[k + 1] if k + 1 < len(plan.segments) else None
+    approach = nxt is not None and nxt.kind == "grasp" and nxt.grasp[arm] is not None
+    return ReachJoints(
+        np.asarray(plan.X_WBase[arm], dtype=float),
+        np.asarray(timeline.configuration_before(k).q[arm], dtype=float),
+        np.asarray(plan.segments[k + 1 if approach else k].q[arm], dtype=float),
+    )
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """log(R) (3,) [rad] of one rotation (3, 3) (scipy's as_rotvec near a half turn)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    if c < -0.99:
+        return Rotation.from_matrix(R).as_rotvec()
+    w = np.array([r21 - r12, r02 - r20, r10 - r01])
+    s = 0.5 * float(np.sqrt(w @ w))
+    return w * (0.5 if s < 1e-9 else float(np.arctan2(s, min(c, 1.0))) / (2.0 * s))
+
+
+@dataclass(frozen=True)
+class PathFollowing:
+    """How an arm follows a TCP path by differential IK (:func:`follow_path`).
+
+    Attributes:
+        t: start times (m,) [s] of the steps.
+        qdot: joint velocities (m, 7) [rad/s] over the steps.
+        limit_hit: (time [s], joint index 0-6) of the first step that a joint position
+            limit stopped, or None.
+        q: joint positions (m + 1, 7) [rad] at the steps' ends (the first: q_start).
+    """
+
+    t: np.ndarray
+    qdot: np.ndarray
+    limit_hit: tuple[float, int] | None
+    q: np.ndarray | None = None
+
+
+def follow_path(
+    X_WBase: np.ndarray, q_start: np.ndarray, path: SampledPath, max_steps: int = 80
+) -> PathFollowing:
+    """An arm's TCP following ``path`` from the joint positions q_start: one damped
+    least-squares step of differential IK (the QP's damping) toward each next pose from
+    the pose reached, over at most ``max_steps`` steps between evenly spaced samples (a
+    local controller without a posture task moves about so). The joint positions are
+    clipped to the limits; where that happens the path cannot be followed from q_start
+    (the arm would need another IK branch)."""
+    idx = np.unique(np.linspace(0, len(path.t) - 1, min(len(path.t), max_steps + 1)).round())
+    idx = idx.astype(int)
+    t = path.t[idx]
+    X_B = np.linalg.inv(X_WBase) @ path.X[idx]
+    q = np.asarray(q_start, dtype=float).copy()
+    out = np.zeros((len(idx) - 1, 7))
+    damping = 1e-3 * np.eye(6)  # as the QP's (QPParams.damping over k_track)
+    hit = None
+    qs = np.empty((len(idx), 7))
+    qs[0] = q
+    for i in range(len(idx) - 1):
+        dt = t[i + 1] - t[i]
+        X, J = kinematics.pose_and_jacobian(q)
+        e = np.r_[_rotvec(X_B[i + 1, :3, :3] @ X[:3, :3].T), X_B[i + 1, :3, 3] - X[:3, 3]]
+        q_free = q + J.T @ np.linalg.solve(J @ J.T + damping, e)
+        q_next = np.clip(q_free, panda.Q_MIN, panda.Q_MAX)
+        if hit is None and np.any(q_next != q_free):
+            hit = (float(t[i]), int(np.argmax(np.abs(q_next - q_free))))
+        out[i] = (q_next - q) / dt
+        q = q_next
+        qs[i + 1] = q
+    return PathFollowing(t[:-1], out, hit, qs)
+
+
+def joint_speed_ratio(
+    paths: Mapping[str, SampledPath],
+    q_start: Mapping[str, np.ndarray],
+    X_WBase: Mapping[str, np.ndarray],
+    options: TimelineOptions,
+) -> float:
+    """The largest ratio of the joint speeds (:func:`follow_path`, from the plan's joint
+    positions ``q_start``) of the arms following ``paths`` to
+    ``options.max_joint_speed_scale`` times the Panda's joint velocity limits; arms whose
+    path runs into a joint limit are left out (no motion time helps them)."""
+    ratio = 0.0
+    limit = options.max_joint_speed_scale * panda.V_MAX
+    for arm, path in paths.items():
+        f = follow_path(np.asarray(X_WBase[arm], dtype=float), q_start[arm], path)
+        if f.limit_hit is None and len(f.qdot):
+            ratio = max(ratio, float((np.abs(f.qdot) / limit).max()))
+    return ratio
 
 
 def speed_ratio(paths: dict[str, SampledPath], options: TimelineOptions) -> float:
@@ -556,6 +892,8 @@ class ProMPTrajectorySource(LeafSystem):
         promp: ProMP | None = None,
         options: PathOptions | None = None,
         offsets: Mapping[int, np.ndarray] | None = None,
+        warnings: list[str] | None = None,
+        reach_paths: Mapping[int, tuple[str, float]] | None = None,
     ):
         super().__init__()
         if timeline.plan is not plan:
@@ -563,6 +901,9 @@ class ProMPTrajectorySource(LeafSystem):
         self._plan = plan
         self._timeline = timeline
         self._options = options = options or PathOptions()
+        self._warnings = list(warnings or [])
+        self._carry_wrenches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._reach_paths = dict(reach_paths or {})
         self._offsets = {
             int(k): np.asarray(v, dtype=float).reshape(3) for k, v in (offsets or {}).items()
         }
@@ -588,12 +929,18 @@ class ProMPTrajectorySource(LeafSystem):
 
     def _make_paths(self, promp: ProMP) -> list[dict[str, SampledPath]]:
         tl = self._timeline
-        return [
-            segment_paths(
-                self._plan, tl, timing, promp, self._options, self._offsets.get(timing.index)
+        out = []
+        for timing in tl.segments:
+            options = self._options
+            if timing.index in self._reach_paths:
+                mode, straight_s = self._reach_paths[timing.index]
+                options = dataclasses.replace(options, reach_path=mode, approach_s=straight_s)
+            out.append(
+                segment_paths(
+                    self._plan, tl, timing, promp, options, self._offsets.get(timing.index)
+                )
             )
-            for timing in tl.segments
-        ]
+        return out
 
     # Accessors --------------------------------------------------------------------------
 
@@ -611,6 +958,17 @@ class ProMPTrajectorySource(LeafSystem):
         """Per segment, the offset (3,) [m] of its path's bell-shaped detour: a carry's
         lift (along z) or a reach's detour (segments not listed have none)."""
         return {k: v.copy() for k, v in self._offsets.items()}
+
+    def CarryWrenches(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Per carry segment, the hold wrenches along its path (:func:`carry_hold_wrenches`:
+        times from the segment's start (n,) [s], w_G (n, 2, 6)), for the GraspPlanner;
+        empty unless made by :func:`MakeProMPTrajectorySource`."""
+        return dict(self._carry_wrenches)
+
+    def warnings(self) -> list[str]:
+        """What the paths cannot do as the plan wants (:func:`MakeProMPTrajectorySource`):
+        one sentence each, naming the segment."""
+        return list(self._warnings)
 
     def SpeedRatios(self) -> dict[int, float]:
         """Per carry or reach segment, :func:`speed_ratio` of its paths (above 1: the
@@ -672,66 +1030,245 @@ def MakeProMPTrajectorySource(
     promp = promp or default_promp()
     timeline = PlanTimeline(plan, timeline_options)
     offsets: dict[int, np.ndarray] = {}
-    if collision_model is not None:
-        boxes = list(collision_model.boxes)
-        for timing in timeline.segments:
-            k = timing.index
-            seg, prev = plan.segments[k], timeline.configuration_before(k)
-            if timing.kind == "carry":
-                size = collision_model.board_size
-                lift = carry_lift(promp, prev.X_WB, seg.X_WB, size, boxes, options)
-                if lift > 0.0:
-                    offsets[k] = np.array([0.0, 0.0, lift])
-            elif timing.kind == "reach":
-                board = Box("board", collision_model.board_size, seg.X_WB)
-                at = dataclasses.replace(timing, motion_s=1.0)
-                start, goal, retreat, approach = _reach_setup(plan, timeline, at)
-                detour = reach_detour(
-                    promp,
-                    start,
-                    goal,
-                    [board, *boxes],
-                    seg.X_WB[:3, 2],
-                    options,
-                    retreat=retreat,
-                    approach=approach,
-                )
-                if np.any(detour):
-                    offsets[k] = detour
+    warnings: list[str] = []
+    reach_paths: dict[int, str] = {}
+    straight_s: dict[int, float] = {}
+    boxes = [] if collision_model is None else list(collision_model.boxes)
+
+    def detour_for(timing: SegmentTiming, opts: PathOptions) -> np.ndarray | None:
+        if collision_model is None:
+            return None
+        seg = plan.segments[timing.index]
+        board = Box("board", collision_model.board_size, seg.X_WB)
+        start, goal, retreat, approach = _reach_setup(plan, timeline, timing)
+        joints = _reach_joints(plan, timeline, timing)
+        return reach_detour(
+            promp,
+            start,
+            goal,
+            [board, *boxes],
+            seg.X_WB[:3, 2],
+            opts,
+            retreat=retreat,
+            approach=approach,
+            joints=joints,
+            arm_clearance=ArmBoardClearance(collision_model, plan, timing, joints, seg),
+        )
+
+    for timing in timeline.segments:
+        k = timing.index
+        seg, prev = plan.segments[k], timeline.configuration_before(k)
+        if timing.kind == "carry" and collision_model is not None:
+            size = collision_model.board_size
+            lift = carry_lift(promp, prev.X_WB, seg.X_WB, size, boxes, options)
+            if lift > 0.0:
+                offsets[k] = np.array([0.0, 0.0, lift])
+            warnings += carry_warnings(k, promp, prev.X_WB, seg.X_WB, lift, size, boxes, options)
+        elif timing.kind == "reach":
+            mode = options.reach_path
+            opts = dataclasses.replace(options, reach_path="imitation" if mode == "auto" else mode)
+            detour = detour_for(timing, opts)
+            if mode == "auto":  # the imitation path, unless the arm cannot follow it
+                arm = timing.arm
+                path = segment_paths(plan, timeline, timing, promp, opts, detour)[arm]
+                if follow_path(plan.X_WBase[arm], prev.q[arm], path).limit_hit is not None:
+                    opts = dataclasses.replace(options, reach_path="joint")
+                    detour = detour_for(timing, opts)
+            reach_paths[k] = opts.reach_path
+            straight_s[k] = _straight_motion_s(plan, timeline, timing, options, timeline_options)
+            if detour is not None and np.any(detour):
+                offsets[k] = detour
+            if collision_model is not None:
+                warnings += reach_warnings(plan, timeline, timing, opts)
+
+    def options_of(k: int) -> PathOptions:
+        if k in reach_paths:
+            return dataclasses.replace(options, reach_path=reach_paths[k], approach_s=straight_s[k])
+        return options
+
     motion_s: dict[int, float] = {}
+    longest = timeline_options.max_motion_s
     for timing in timeline.segments:
         if timing.kind not in ("carry", "reach"):
             continue
+        k = timing.index
 
-        def ratio(T: float, timing=timing) -> float:
+        def paths_at(T: float, timing=timing, k=k) -> dict[str, SampledPath]:
             at = dataclasses.replace(timing, motion_s=T)
-            paths = segment_paths(plan, timeline, at, promp, options, offsets.get(timing.index))
-            return speed_ratio(paths, timeline_options)
+            return segment_paths(plan, timeline, at, promp, options_of(k), offsets.get(k))
 
-        lo = timing.motion_s
+        def ratio(T: float, paths_at=paths_at) -> float:
+            return speed_ratio(paths_at(T), timeline_options)
+
+        # The TCP speed limits.
+        T = lo = timing.motion_s
         r = ratio(lo)
-        if r <= 1.0:
-            continue
-        if timing.kind == "carry":  # all of it timed by phase: speeds exactly ~ 1 / time
-            motion_s[timing.index] = lo * r * (1.0 + 1e-6)
-            continue
-        hi = lo * r * (1.0 + tolerance)
-        for _ in range(40):
-            if ratio(hi) <= 1.0:
+        if r > 1.0 and timing.kind == "carry":  # timed by phase: speeds exactly ~ 1 / time
+            T = lo * r * (1.0 + 1e-6)
+        elif r > 1.0:
+            hi = lo * r * (1.0 + tolerance)
+            while ratio(hi) > 1.0 and hi < longest:
+                lo, hi = hi, 1.5 * hi
+            while hi > lo * (1.0 + tolerance) and hi < longest:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if ratio(mid) > 1.0 else (lo, mid)
+            T = hi
+        # The joint speeds (about ~ 1 / time: a few rescalings).
+        start = timeline.configuration_before(k)
+        moving = plan.segments[k].holding() if timing.kind == "carry" else (timing.arm,)
+        for _ in range(2 if timing.kind == "reach" else 1):
+            if T >= longest:
                 break
-            lo, hi = hi, 1.5 * hi
-        else:
-            raise PlanError(
-                f"segment {timing.index} ({timing.kind}): no motion time keeps its path "
-                "within the TCP speed limits"
+            paths = {a: p for a, p in paths_at(T).items() if a in moving}
+            rj = joint_speed_ratio(paths, start.q, plan.X_WBase, timeline_options)
+            if rj <= 1.0:
+                break
+            T *= rj * (1.0 + tolerance)
+        if T >= longest:
+            T = longest
+            warnings.append(
+                f"segment {k} ({timing.kind}): its motion would need more than "
+                f"{longest:.0f} s to keep within the TCP and joint speed limits; it gets "
+                f"{longest:.0f} s"
             )
-        while hi > lo * (1.0 + tolerance):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if ratio(mid) > 1.0 else (lo, mid)
-        motion_s[timing.index] = hi
+        if T > timing.motion_s:
+            motion_s[k] = T
     if motion_s:
         timeline = PlanTimeline(plan, timeline_options, motion_s)
-    return timeline, ProMPTrajectorySource(plan, timeline, promp, options, offsets)
+    source = ProMPTrajectorySource(
+        plan,
+        timeline,
+        promp,
+        options,
+        offsets,
+        reach_paths={k: (reach_paths[k], straight_s[k]) for k in reach_paths},
+    )
+    for timing in timeline.segments:
+        if timing.kind not in ("carry", "reach"):
+            continue
+        start = timeline.configuration_before(timing.index)
+        arms = plan.segments[timing.index].holding() if timing.kind == "carry" else (timing.arm,)
+        for arm in arms:
+            path = source.path(timing.index, arm)
+            hit = follow_path(plan.X_WBase[arm], start.q[arm], path).limit_hit
+            if hit is not None:
+                warnings.append(
+                    f"segment {timing.index} ({timing.kind}): following its path from the "
+                    f"plan's joint positions, the {arm} arm runs into the limit of joint "
+                    f"{hit[1] + 1} at {100 * hit[0] / path.duration_s:.0f}% of the motion (no "
+                    "continuous motion of its joints goes along the path from there: the "
+                    "plan's next configuration is on another IK branch, or out of reach)"
+                )
+    source._warnings = warnings
+    source._carry_wrenches = {
+        t.index: carry_hold_wrenches(plan, timeline, t, source._paths[t.index])
+        for t in timeline.segments
+        if t.kind == "carry"
+    }
+    return timeline, source
+
+
+def _straight_motion_s(
+    plan: Plan,
+    timeline: PlanTimeline,
+    timing: SegmentTiming,
+    options: PathOptions,
+    timeline_options: TimelineOptions,
+) -> float:
+    """The time of a reach's straight retreat and approach [s]: ``options.approach_s``, or
+    more where the joints following them (:func:`follow_path`, the retreat from the plan's
+    joint positions at the start, the approach backwards from those at the goal) would
+    exceed the joint speed limit."""
+    start, goal, retreat, approach = _reach_setup(plan, timeline, timing)
+    X_a, X_b = _reach_ends(start, goal, options, retreat, approach)
+    joints = _reach_joints(plan, timeline, timing)
+    T = options.approach_s
+    parts = {}
+    if retreat:
+        parts["retreat"] = (straight_samples(start, X_a, T, options), joints.q_start)
+    if approach:
+        parts["approach"] = (straight_samples(goal, X_b, T, options), joints.q_goal)
+    paths = {name: path for name, (path, _) in parts.items()}
+    q = {name: q for name, (_, q) in parts.items()}
+    X_WBase = dict.fromkeys(parts, joints.X_WBase)
+    r = joint_speed_ratio(paths, q, X_WBase, timeline_options)
+    return min(T * max(1.0, r * (1.0 + 1e-3)), max(T, 0.25 * timeline_options.max_motion_s))
+
+
+def carry_hold_wrenches(
+    plan: Plan, timeline: PlanTimeline, timing: SegmentTiming, paths: Mapping[str, SampledPath]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The hold wrenches that balance the board's weight along a carry: at each sample of
+    its path, :func:`bimanual.systems.grasp_planner.box_weighted_hold_wrenches` (scaled
+    by the plan's wrench box) for the board's pose then.
+
+    Returns:
+        t: (n,) sample times from the segment's start [s]; w: (n, 2, 6) w_G per plan arm
+        [N m, N] (zero for an arm that does not hold).
+    """
+    from .grasp_planner import box_weighted_hold_wrenches
+
+    seg = plan.segments[timing.index]
+    arms = seg.holding()
+    X_BG = np.stack([np.asarray(seg.grasp[a].X_BG, dtype=float) for a in arms])
+    path = paths[arms[0]]
+    X_WB = path.X @ np.linalg.inv(X_BG[0])
+    scale = 0.5 * (np.asarray(plan.w_max, dtype=float) - np.asarray(plan.w_min, dtype=float))
+    w_k = box_weighted_hold_wrenches(X_WB, X_BG, float(plan.task.board.mass_kg), scale)
+    w = np.zeros((len(path.t), len(ARMS), 6))
+    for i, a in enumerate(arms):
+        w[:, ARMS.index(a)] = w_k[:, i]
+    return path.t.copy(), w
+
+
+def carry_warnings(
+    k: int,
+    promp: ProMP,
+    X_WB_start: np.ndarray,
+    X_WB_goal: np.ndarray,
+    lift_m: float,
+    board_size: np.ndarray,
+    boxes,
+    options: PathOptions,
+) -> list[str]:
+    """A sentence for each static box that carry segment k's board path (lifted by
+    ``lift_m``) passes into."""
+    path = board_samples(promp, X_WB_start, X_WB_goal, 1.0, options, lift_m)
+    out = []
+    for box in boxes:
+        d = board_clearance(path.X, board_size, [box])
+        i = int(np.argmin(d))
+        if d[i] < 0.0:
+            out.append(
+                f"segment {k} (carry): the board's path passes {-1e3 * d[i]:.1f} mm into the "
+                f"{box.name} at {100 * path.t[i]:.0f}% of the motion (lifted by {lift_m:.2f} m; "
+                f"the plan's end poses are {1e3 * d[0]:.1f} and {1e3 * d[-1]:.1f} mm from it)"
+            )
+    return out
+
+
+def reach_warnings(
+    plan: Plan, timeline: PlanTimeline, timing: SegmentTiming, options: PathOptions
+) -> list[str]:
+    """A sentence for a reach's retreat or pre-grasp pose that its arm cannot reach (no
+    IK solution within the joint limits)."""
+    start, goal, retreat, approach = _reach_setup(plan, timeline, timing)
+    X_a, X_b = _reach_ends(start, goal, options, retreat, approach)
+    joints = _reach_joints(plan, timeline, timing)
+    T_inv = np.linalg.inv(joints.X_WBase)
+    out = []
+    d = 1e3 * options.approach_distance_m
+    for use, X, q_ref, what in (
+        (retreat, X_a, joints.q_start, f"retreat {d:.0f} mm back from its released grasp"),
+        (approach, X_b, joints.q_goal, f"pre-grasp pose {d:.0f} mm before its next grasp"),
+    ):
+        if use and not bool(kinematics.best_ik(T_inv @ X, q_ref=q_ref)[1]):
+            out.append(
+                f"segment {timing.index} (reach): the {timing.arm} arm cannot reach its "
+                f"{what} (no IK solution; at the plan's joint positions its smallest "
+                f"singular value is {float(kinematics.min_singular_value(q_ref)):.3f})"
+            )
+    return out
 
 
 def _released_grasp_pose(timeline: PlanTimeline, release_k: int) -> np.ndarray:
