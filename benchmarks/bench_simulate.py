@@ -5,13 +5,14 @@ The plan: ``--plan plan.json``, or by default the hand-built two-arm hold
 and one 4 s drilling (7.3 s simulated). Reported, each the best of ``repeats`` runs
 (simulated seconds per wall-clock second of the simulation loop, building excluded):
 
-1. the full simulation (QP controller at 100 Hz, hold feed-forward, force sequencer,
-   logger at 100 Hz);
+1. the full simulation as ``bimanual simulate`` runs it (QP controller at 100 Hz, hold
+   feed-forward, force sequencer, logger at 100 Hz; the plant at
+   ``SimulationOptions.plant_time_step_s``, 2 ms);
 2. the same Diagram with the controller replaced by one that holds the initial joint
    positions (no QP): the cost of everything but the QP;
-3. the station alone holding the board for as long (:func:`bimanual.hold.SimulateHold`),
-   the physics' own rate;
-4. (1) with the plant's time step at 2 ms instead of the scenario's 1 ms.
+3. the station alone holding the board for as long (:func:`bimanual.hold.SimulateHold`,
+   the scenario's 1 ms step), the physics' own rate;
+4. (1) with the plant at the scenario's 1 ms step.
 
 Run: ``python benchmarks/bench_simulate.py [--plan plan.json] [--repeats N]``.
 """
@@ -19,8 +20,6 @@ Run: ``python benchmarks/bench_simulate.py [--plan plan.json] [--repeats N]``.
 from __future__ import annotations
 
 import argparse
-import copy
-import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
@@ -37,7 +36,7 @@ from bimanual.core.plan import Plan  # noqa: E402
 from bimanual.core.tasks import BoardSpec, Operation, Task  # noqa: E402
 from bimanual.hold import SimulateHold  # noqa: E402
 from bimanual.scenario import load_scenario  # noqa: E402
-from bimanual.simulate import SimulatePlan, hold_plan  # noqa: E402
+from bimanual.simulate import SimulatePlan, SimulationOptions, hold_plan  # noqa: E402
 
 
 def default_plan(scenario) -> Plan:
@@ -105,23 +104,23 @@ def main(plan_path: str | None = None, repeats: int = 3) -> dict:
     )
     still, _ = _rate(plan, scenario, repeats, make_controller=lambda model, options: _HoldStill())
     station = max(SimulateHold(scenario, duration_s=sim_s).realtime_rate for _ in range(repeats))
-    plant_config = copy.copy(scenario.plant_config)
-    plant_config.time_step = 0.002
-    fast_scenario = dataclasses.replace(scenario, plant_config=plant_config)
-    fast, fast_metrics = _rate(plan, fast_scenario, repeats)
+    slow_options = SimulationOptions(plant_time_step_s=None)
+    slow, slow_metrics = _rate(plan, scenario, repeats, options=slow_options)
     rows = [
-        ("full simulation (QP at 100 Hz)", full),
+        ("full simulation (2 ms step, QP 100 Hz)", full),
         ("without the QP (arms held still)", still),
-        ("station alone, two-arm hold", station),
-        ("full simulation, 2 ms plant step", fast),
+        ("station alone, two-arm hold (1 ms)", station),
+        ("full simulation, 1 ms plant step", slow),
     ]
     for name, rate in rows:
-        print(f"  {name:<36}{rate:6.2f}x real time (best of {repeats})")
+        print(f"  {name:<40}{rate:6.2f}x real time (best of {repeats})")
     print(
-        f"  board deviation 1 ms / 2 ms step: {1e3 * metrics['max_board_deviation_m']:.3f} / "
-        f"{1e3 * fast_metrics['max_board_deviation_m']:.3f} mm"
+        f"  board deviation 2 ms / 1 ms step: {1e3 * metrics['max_board_deviation_m']:.3f} / "
+        f"{1e3 * slow_metrics['max_board_deviation_m']:.3f} mm; grasp load utilisation "
+        f"{metrics['max_grasp_load_utilisation']:.3f} / "
+        f"{slow_metrics['max_grasp_load_utilisation']:.3f}"
     )
-    return {"full": full, "without_qp": still, "station": station, "full_2ms": fast}
+    return {"full": full, "without_qp": still, "station": station, "full_1ms": slow}
 
 
 if __name__ == "__main__":

@@ -26,7 +26,22 @@ optionally a Meshcat recording, its HTML replay and the log file (``.npz``) are 
 (atomically).
 
 The simulated board is the task's (size and mass from ``plan.task.board``), placed at
-the plan's initial board pose.
+the plan's initial board pose. The plant steps at ``SimulationOptions.plant_time_step_s``
+(2 ms; the scenario's 1 ms with None).
+
+The controller's side of the wiring: its collision model samples the board's edges every
+``board_edge_spacing_m`` (1 cm) and keeps pairs ``d_safe`` = 5 mm apart
+(:func:`default_qp_params`), so that it keeps the board as far from the table and the
+obstacle as the planner does and leaves a hand at its grasp (8.4 mm from the board, fingers
+open) where it is; it gets the GraspPlanner's ``finger_openings`` and
+``grasp_relative_pose`` (the relative pose the welds hold the two TCPs in, which the
+cooperative constraint keeps), and leads its position commands by ``a / kp``, kp the
+station's arm controller gains (they are inverse dynamics without a reference
+acceleration, so they then apply M(q) a).
+
+:class:`SimulationResult` also carries the trajectory source's warnings (what the paths
+cannot do as the plan wants, e.g. a carry that sweeps the board into the obstacle), and
+the log each weld switch-on's grasp error (``weld_on``).
 """
 
 from __future__ import annotations

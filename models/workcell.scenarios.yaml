@@ -3,6 +3,9 @@
 # MultibodyPlantConfig that are left out keep Drake's defaults.
 Default: &Default
   plant_config:
+    # 1 ms: the station, the hold demo and their tests. A plan's simulation
+    # (bimanual.simulate.SimulationOptions.plant_time_step_s) steps this plant at 2 ms:
+    # as accurate for the held board, and the plant's cost halves.
     time_step: 0.001
     discrete_contact_approximation: sap
     contact_model: hydroelastic_with_fallback
