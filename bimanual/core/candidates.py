@@ -69,6 +69,7 @@ from bimanual.core.collision import WorkcellCollisionModel, arm_spheres
 from bimanual.core.graph import NO_GRASP, NodeSet
 from bimanual.core.grasps import Grasp, GripperModel, edge_grasp_candidates
 from bimanual.core.panda import Q_READY, TAU_MAX
+from bimanual.core.plan import ArmGrasp, Certificate, Configuration
 from bimanual.core.stability import check_stability_batch
 from bimanual.core.statics import GRAVITY
 from bimanual.core.tasks import BoardSpec, Operation
@@ -624,3 +625,27 @@ def _two_arm_bounds(cs, workcell, wrench, m_idx, n_idx, limit, iterations):
         D[idx] = 1.0 / np.maximum(d, 1e-9 * d.max(axis=1, keepdims=True) + 1e-300)
         idx = idx[lower[idx] <= limit]
     return upper, lower
+
+
+# Plan configurations of candidates ------------------------------------------------------
+
+
+def candidate_configuration(cs: CandidateSet, n: int) -> Configuration:
+    """Candidate n as a plan :class:`~bimanual.core.plan.Configuration` (no certificate)."""
+    grasp = {}
+    for a, g in (("left", cs.g_left[n]), ("right", cs.g_right[n])):
+        grasp[a] = None if g < 0 else ArmGrasp(cs.grasps[g].id, cs.grasps[g].X_BG)
+    return Configuration(
+        X_WB=cs.X_WB[n].copy(),
+        grasp=grasp,
+        q={"left": cs.q_left[n].copy(), "right": cs.q_right[n].copy()},
+    )
+
+
+def candidate_certificate(cs: CandidateSet, m: int, n: int, op_id: str) -> Certificate:
+    """The certificate of candidate n under operation m (id ``op_id``)."""
+    w_G, tau = {}, {}
+    for k, (a, g) in enumerate((("left", cs.g_left[n]), ("right", cs.g_right[n]))):
+        w_G[a] = None if g < 0 else cs.w_G[m, n, k].copy()
+        tau[a] = None if g < 0 else cs.tau[m, n, k].copy()
+    return Certificate(op_id, float(cs.u[m, n]), w_G, tau)

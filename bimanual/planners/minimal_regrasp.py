@@ -80,7 +80,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from bimanual.core import kinematics
-from bimanual.core.candidates import CandidateParams, CandidateSet, Workcell
+from bimanual.core.candidates import (
+    CandidateParams,
+    CandidateSet,
+    Workcell,
+    candidate_certificate,
+    candidate_configuration,
+)
 from bimanual.core.graph import NoPathError, greedy_path, shortest_path
 from bimanual.core.grasps import Grasp
 from bimanual.core.panda import Q_READY
@@ -258,25 +264,6 @@ def prepare(task: Task, scenario, params: BaselineParams, seed: int) -> Problem:
     ctx = HoldContext.from_scenario(scenario, task.board, collision=workcell.collision)
     return Problem(task, scenario, workcell, ctx, initial, cs, params, int(seed), t0,
                    time.perf_counter() - t0)  # fmt: skip
-
-
-def candidate_configuration(cs: CandidateSet, n: int) -> Configuration:
-    grasp = {}
-    for a, g in (("left", cs.g_left[n]), ("right", cs.g_right[n])):
-        grasp[a] = None if g < 0 else ArmGrasp(cs.grasps[g].id, cs.grasps[g].X_BG)
-    return Configuration(
-        X_WB=cs.X_WB[n].copy(),
-        grasp=grasp,
-        q={"left": cs.q_left[n].copy(), "right": cs.q_right[n].copy()},
-    )
-
-
-def candidate_certificate(cs: CandidateSet, m: int, n: int, op_id: str) -> Certificate:
-    w_G, tau = {}, {}
-    for k, (a, g) in enumerate((("left", cs.g_left[n]), ("right", cs.g_right[n]))):
-        w_G[a] = None if g < 0 else cs.w_G[m, n, k].copy()
-        tau[a] = None if g < 0 else cs.tau[m, n, k].copy()
-    return Certificate(op_id, float(cs.u[m, n]), w_G, tau)
 
 
 def _other(arm: str) -> str:

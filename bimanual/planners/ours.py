@@ -105,6 +105,8 @@ from bimanual.core.candidates import (
     CandidateParams,
     CandidateSet,
     Workcell,
+    candidate_certificate,
+    candidate_configuration,
     generate_candidates,
     refine_stability,
 )
@@ -243,25 +245,6 @@ def certify(config: Configuration, workcell: Workcell, operation=None) -> Certif
         w_G[a] = res.w_G[k]
         tau[a] = res.tau[k]
     return Certificate(None if operation is None else operation.id, float(res.u), w_G, tau)
-
-
-def _candidate_configuration(cs: CandidateSet, n: int) -> Configuration:
-    grasp = {}
-    for a, g in (("left", cs.g_left[n]), ("right", cs.g_right[n])):
-        grasp[a] = None if g < 0 else ArmGrasp(cs.grasps[g].id, cs.grasps[g].X_BG)
-    return Configuration(
-        X_WB=cs.X_WB[n].copy(),
-        grasp=grasp,
-        q={"left": cs.q_left[n].copy(), "right": cs.q_right[n].copy()},
-    )
-
-
-def _candidate_certificate(cs: CandidateSet, m: int, n: int, op_id: str) -> Certificate:
-    w_G, tau = {}, {}
-    for k, (a, g) in enumerate((("left", cs.g_left[n]), ("right", cs.g_right[n]))):
-        w_G[a] = None if g < 0 else cs.w_G[m, n, k].copy()
-        tau[a] = None if g < 0 else cs.tau[m, n, k].copy()
-    return Certificate(op_id, float(cs.u[m, n]), w_G, tau)
 
 
 # The transition oracle -------------------------------------------------------------------
@@ -997,14 +980,14 @@ def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, ind
     """Appends the path's segments to ``builder``; (column, reason) of a transition that
     fails, or None."""
     for m, n in enumerate(nodes):
-        target = _candidate_configuration(cs, n)
+        target = candidate_configuration(cs, n)
         cur_n = nodes[m - 1] if m else 0
         if m == 0 or n != cur_n:
             try:
                 _transition(builder, oracle, target, index, params)
             except TransitionFailed as e:
                 return m, str(e)
-        cert = _candidate_certificate(cs, m, n, ops[m].id)
+        cert = candidate_certificate(cs, m, n, ops[m].id)
         last = builder.segments[-1] if builder.segments else None
         if last is not None and last.kind == "operate" and n == cur_n:
             last.operations.append(ops[m].id)
