@@ -560,6 +560,58 @@ def test_distance_constraints_gradients_match_finite_differences(model):
     assert checked >= 14 * len(labels) - 5
 
 
+def test_board_fixed_for_free_arm_rows_are_the_gradient_with_the_board_frozen(model):
+    """board_fixed_for_free_arm, in a one-arm hold: a row between a body of the free arm
+    and the board has zero entries on the holder's joints and is d(d)/dq with the board
+    frozen in its pose (finite differences); the distances and every other row (the
+    holder's rows, the board against the table and the obstacle) are those without the
+    flag; with both holders or none the flag changes nothing."""
+    qL, qR, X_GB = _constraint_case()
+    h = 1e-6
+    for holder, free_arm in (("left", "right"), ("right", "left")):
+        q_holder = qL if holder == "left" else qR
+        X_WB = model.X_WBase[holder] @ K.forward_kinematics(q_holder) @ X_GB
+        d0, J0, labels0 = _rows(model, qL, qR, X_WB, holder)
+        d, J, labels = model.distance_constraints(
+            qL, qR, X_WB, holder, influence_distance=0.25, return_labels=True,
+            board_fixed_for_free_arm=True,
+        )  # fmt: skip
+        assert labels == labels0
+        np.testing.assert_array_equal(d, d0)
+        free = [k for k, lab in enumerate(labels) if lab.startswith(f"{free_arm}:")]
+        free = [k for k in free if labels[k].endswith("|board")]
+        assert len(free) >= 4
+        cols = slice(0, 7) if holder == "left" else slice(7, 14)
+        for k, lab in enumerate(labels):
+            if k in free:
+                assert np.all(J[k, cols] == 0), lab
+                assert np.abs(J0[k, cols]).max() > 0.1, lab  # the true gradient moves the holder
+            else:
+                np.testing.assert_allclose(J[k], J0[k], rtol=0, atol=1e-15, err_msg=lab)
+        assert any(lab.startswith("board|") for lab in labels)
+        assert any(lab.startswith(f"{holder}:") and lab.endswith("|board") for lab in labels)
+        for j in range(14):  # the board frozen at X_WB
+            dq = np.zeros(14)
+            dq[j] = h
+            values = []
+            for sign in (1.0, -1.0):
+                ds, _, ls = _rows(model, qL + sign * dq[:7], qR + sign * dq[7:], X_WB, holder, 0.4)
+                values.append(dict(zip(ls, ds, strict=True)))
+            for k in free:
+                fd = (values[0][labels[k]] - values[1][labels[k]]) / (2 * h)
+                assert J[k, j] == pytest.approx(fd, abs=1e-6), (labels[k], j)
+    X_WB = _held_board(model, qL, X_GB)
+    for held in ((), ("left", "right")):
+        rows0 = _rows(model, qL, qR, X_WB, held)
+        rows = model.distance_constraints(
+            qL, qR, X_WB, held, influence_distance=0.25, return_labels=True,
+            board_fixed_for_free_arm=True,
+        )  # fmt: skip
+        assert rows[2] == rows0[2]
+        np.testing.assert_array_equal(rows[0], rows0[0])
+        np.testing.assert_array_equal(rows[1], rows0[1])
+
+
 def test_distance_constraints_with_both_holders_average_the_board_motion(model):
     qL, qR, X_GB = _constraint_case()
     X_WB = _held_board(model, qL, X_GB)
@@ -693,18 +745,21 @@ def _assert_same_rows_up_to_ties(rows, rows0, tol=1e-12):
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled):
+@pytest.mark.parametrize("fixed", [False, True])
+def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled, fixed):
     """The tracker's cached candidates give the rows of distance_constraints at every
     tick of a motion that carries the board past the obstacle and folds the arms together,
     while refreshing only now and then; a change of holders refreshes. Compiled, its body
-    frames equal arm_body_frames to rounding (numpy: exactly, the same code)."""
+    frames equal arm_body_frames to rounding (numpy: exactly, the same code). The same
+    with the board fixed for the free arm (fixed)."""
     rng = np.random.default_rng(21)
     qL0, qR0, X_GB = _constraint_case()
     qL1 = qL0 + rng.uniform(-0.6, 0.6, 7)
     qR1 = qR0 + rng.uniform(-0.6, 0.6, 7)
     tracker = model.distance_constraint_tracker(
-        12, influence_distance=0.1, cache_margin=0.03, compiled=compiled
-    )
+        12, influence_distance=0.1, cache_margin=0.03, compiled=compiled,
+        board_fixed_for_free_arm=fixed,
+    )  # fmt: skip
     assert tracker.compiled == (compiled and KERNELS)
     held = "left"
     n = 120
@@ -718,8 +773,9 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled)
         if k == n // 2:
             assert tracker.refreshes == refreshes + 1
         d0, J0, labels0 = model.distance_constraints(
-            qL, qR, X_WB, held, num_constraints=12, return_labels=True
-        )
+            qL, qR, X_WB, held, num_constraints=12, return_labels=True,
+            board_fixed_for_free_arm=fixed,
+        )  # fmt: skip
         _assert_same_rows((d, J, labels), (d0, J0, labels0))
         for a, qa in enumerate((qL, qR)):
             expected = C.arm_body_frames(qa, model.X_WBase[ARMS[a]])
@@ -755,19 +811,22 @@ def test_tracker_displacement_bound_is_conservative(model):
 
 
 @pytest.mark.skipif(not KERNELS, reason="numba is not installed")
-def test_compiled_tracker_equals_numpy_tracker(model):
+@pytest.mark.parametrize("fixed", [False, True])
+def test_compiled_tracker_equals_numpy_tracker(model, fixed):
     """The compiled calls give the numpy calls' rows (distances and Jacobians to
     rounding; rows of equal distance, e.g. mirrored pairs, may swap) and refresh at the
-    same ticks, with and without the board, for each holder set and finger openings. (The
-    board rides on the left TCP, so it is present only while the left arm holds it: in the
-    other hand's fingers its witness, at the board's mid-plane, would be ambiguous.)"""
+    same ticks, with and without the board, for each holder set and finger openings, and
+    with the board fixed for the free arm or not. (The board rides on the left TCP, so it
+    is present only while the left arm holds it: in the other hand's fingers its witness,
+    at the board's mid-plane, would be ambiguous.)"""
     rng = np.random.default_rng(24)
     qL0, qR0, X_GB = _constraint_case()
     step = rng.normal(scale=0.004, size=(2, 7))
+    free_board_rows = 0
     for held, board, w in (("left", True, None), (("left", "right"), True, (0.03, 0.01)),
                            ((), False, 0.02), ("right", False, 0.015)):  # fmt: skip
-        fast = model.distance_constraint_tracker(16, compiled=True)
-        slow = model.distance_constraint_tracker(16, compiled=False)
+        fast = model.distance_constraint_tracker(16, compiled=True, board_fixed_for_free_arm=fixed)
+        slow = model.distance_constraint_tracker(16, compiled=False, board_fixed_for_free_arm=fixed)
         assert fast.compiled and not slow.compiled
         for k in range(60):
             qL, qR = qL0 + k * step[0], qR0 + k * step[1]
@@ -777,8 +836,14 @@ def test_compiled_tracker_equals_numpy_tracker(model):
             _assert_same_rows_up_to_ties((d, J, labels), (d0, J0, labels0))
             np.testing.assert_allclose(fast.frames, slow.frames, rtol=0, atol=1e-14)
             assert fast.refreshes == slow.refreshes
+            if held == "left" and board:  # rows of the free right arm against the board
+                for k, lab in enumerate(labels):
+                    if lab.startswith("right:") and lab.endswith("|board"):
+                        free_board_rows += 1
+                        assert np.all(J[k, :7] == 0) == fixed, lab
         assert 1 <= fast.refreshes < 30
         assert sum(bool(lab) for lab in labels0) > 0  # rows were active
+    assert free_board_rows >= 30
 
 
 def test_tracker_without_board_and_without_self_collision():

@@ -79,6 +79,7 @@ def test_params_reject_bad_values():
         ({"solver": "gurobi"}, "solver"),
         ({"d_safe": 0.2, "influence_distance": 0.1}, "d_safe"),
         ({"joint_damper_gain": 0.0}, "joint_damper_gain"),
+        ({"collision_brake_fraction": 1.5}, "collision_brake_fraction"),
         ({"num_collision_rows": -1}, "num_collision_rows"),
         ({"k_manip": -1.0}, "k_manip"),
         ({"v_att_max": (0.1,)}, "v_att_max"),
@@ -198,6 +199,21 @@ HELD_CHOICES = ((), ("left",), ("right",), BOTH)
 Q_HOLD = np.stack(hold_configuration())
 
 
+def collision_rates(p, d, J, qdot_prev, lo, hi):
+    """The rates J_d qdot [m/s] that the collision rows (d, J) ask for (module docstring
+    of bimanual.core.qp), and which rows are out of reach within the bounds lo, hi."""
+    need = np.minimum(p.collision_gain / p.dt * (p.d_safe - d), p.collision_recovery_speed)
+    if not p.collision_braking:
+        return need, np.zeros(len(d), dtype=bool)
+    a_d = np.maximum(np.abs(J) @ np.tile(p.a_max, 2), _kernels.COLL_DECEL_FLOOR)
+    gamma = p.collision_brake_fraction
+    need = np.maximum(need, -np.sqrt(2 * gamma * a_d * np.maximum(d - p.d_safe, 0.0)))
+    best = np.maximum(J * lo, J * hi).sum(axis=1)
+    out_of_reach = need > best
+    r0 = J @ np.clip(qdot_prev, lo, hi)
+    return np.where(out_of_reach, r0 + gamma * (best - r0), need), out_of_reach
+
+
 def random_tick(rng, near_limits, held, board):
     """Inputs of one tick: a collision-free configuration around the two-arm hold (near
     the joint limits on some joints, or not), a previous velocity the arms can act on (at
@@ -271,12 +287,12 @@ def test_every_limit_holds_on_random_inputs(seed, near_limits, held, board):
     # Collision rows, recomputed.
     d, J = MODEL.distance_constraints(
         q[0], q[1], X_WB, held, influence_distance=p.influence_distance,
-        num_constraints=p.num_collision_rows,
+        num_constraints=p.num_collision_rows, board_fixed_for_free_arm=p.board_fixed_for_free_arm,
     )  # fmt: skip
     d_next = d + J @ qdot * p.dt
-    step = np.minimum(p.collision_gain * (p.d_safe - d), p.collision_recovery_speed * p.dt)
-    assert np.all(d_next >= d + step - tol * p.dt)
-    assert np.all(d_next[d >= p.d_safe] >= p.d_safe - tol * p.dt)
+    need, out_of_reach = collision_rates(p, d, J, qdot_prev, qp._lo[:14], qp._hi[:14])
+    assert np.all(d_next >= d + need * p.dt - tol * p.dt)
+    assert np.all(d_next[(d >= p.d_safe) & ~out_of_reach] >= p.d_safe - tol * p.dt)
     # Cooperation: the two TCP twists of one rigid body.
     if held == BOTH:
         JL, JR = world_jacobian("left", q[0]), world_jacobian("right", q[1])
@@ -408,6 +424,39 @@ def test_collision_rows_keep_the_distance_when_driving_into_the_obstacle():
     assert min(worst) < 0.0
 
 
+def test_collision_braking_slows_a_fast_approach_in_time():
+    """The left hand is driven at 0.5 m/s (feed-forward and desired pose) into the
+    obstacle from 8.5 cm above it. With collision_braking (the default) the rows slow it
+    down from where the acceleration limits can still brake it, and it stops at d_safe
+    with every tick solved; with the damper alone the arm arrives too fast and a tick is
+    infeasible."""
+    qL, qR, X_top = _above_obstacle()
+    X0 = X_top.copy()
+    for _ in range(40):  # bisect the height where the hand is 9 cm from the box
+        q0, ok = K.best_ik(np.linalg.inv(MODEL.X_WBase["left"]) @ X0)
+        assert ok
+        X0[2, 3] -= MODEL.min_distances(q0, qR)["left_obstacle"] - 0.09
+    V = {"left": np.array([0, 0, 0, 0, 0, -0.5]), "right": np.zeros(6)}
+    qdot0 = np.r_[np.linalg.pinv(world_jacobian("left", q0)) @ V["left"], np.zeros(7)]
+    for braking in (True, False):
+        qp = BimanualQP(QPParams(eta_rep=0.0, collision_braking=braking), MODEL)
+        p = qp.params
+        q, qdot, gaps, failed = np.array([q0, qR]), qdot0, [], 0
+        for k in range(60):
+            X = {"left": X0.copy(), "right": tcp_pose("right", qR)}
+            X["left"][2, 3] -= 0.5 * p.dt * (k + 1)
+            r = qp.solve(q[0], q[1], qdot, X, V, [(0.5, 0.5)] * 2)
+            failed += not r.ok
+            qdot = r.qdot
+            q = q + qdot.reshape(2, 7) * p.dt
+            gaps.append(MODEL.min_distances(q[0], q[1])["left_obstacle"])
+        if braking:
+            assert failed == 0
+            assert min(gaps) >= p.d_safe - 1e-4 and gaps[-1] < p.d_safe + 1e-3
+        else:
+            assert failed > 0
+
+
 def test_cooperative_constraint_keeps_the_grasps_rigid():
     """Both arms hold: desired poses that pull the TCPs apart move them as one rigid body
     (relative pose kept to 1e-4 m / rad); with one holder they drift apart."""
@@ -435,6 +484,50 @@ def test_cooperative_constraint_keeps_the_grasps_rigid():
             assert dp > 0.03
 
 
+def test_free_arm_reaching_for_a_board_held_by_one_arm_leaves_the_holder_still():
+    """The left arm holds the board still; the right hand, 6 cm back from its grasp,
+    is pulled to it, into the board's clearance. With the board fixed in the free arm's
+    rows (the default) the collision rows stop the right hand alone at d_safe and the
+    holder does not move; with the board's true gradient the QP also moves the lone
+    holder, and the board with it, away from the approaching hand."""
+    qL0, qR_grasp = hold_configuration()
+    X_grasp = tcp_pose("right", qR_grasp)
+    X_back = X_grasp.copy()
+    X_back[:3, 3] -= 0.06 * X_grasp[:3, 2]  # back along the approach axis
+    qR0, ok = K.best_ik(np.linalg.inv(MODEL.X_WBase["right"]) @ X_back)
+    assert ok
+    X_TcpB = np.linalg.inv(tcp_pose("left", qL0)) @ X_WB0  # the board in the left grasp
+    goal = {"left": tcp_pose("left", qL0), "right": X_grasp}
+    moved = {}
+    for fixed in (True, False):
+        # No manipulability term or repulsion: the holder's own reference keeps it at rest.
+        p = QPParams(k_manip=0.0, eta_rep=0.0, board_fixed_for_free_arm=fixed)
+        qp = BimanualQP(p, MODEL)
+        q, qdot = np.array([qL0, qR0]), np.zeros(14)
+        qdot_holder, d_min = 0.0, np.inf
+        for _ in range(100):
+            X_WB = tcp_pose("left", q[0]) @ X_TcpB
+            r = qp.solve(q[0], q[1], qdot, goal, np.zeros((2, 6)), [(0.5, 0.5)] * 2, "left", X_WB)
+            assert r.ok, r.reason
+            qdot = r.qdot
+            q = q + qdot.reshape(2, 7) * p.dt
+            qdot_holder = max(qdot_holder, np.abs(qdot[:7]).max())
+            d_min = min(d_min, r.min_distance)
+        d, _, labels = MODEL.distance_constraints(
+            q[0], q[1], tcp_pose("left", q[0]) @ X_TcpB, "left", num_constraints=2,
+            return_labels=True,
+        )  # fmt: skip
+        assert all(lab.startswith("right:") and lab.endswith("finger|board") for lab in labels)
+        assert d_min == pytest.approx(p.d_safe, abs=5e-4)  # the rows were binding
+        moved[fixed] = np.linalg.norm(tcp_pose("left", q[0])[:3, 3] - goal["left"][:3, 3])
+        if fixed:
+            assert qdot_holder < 1e-12 and moved[fixed] < 1e-12
+            assert d.min() >= p.d_safe - 1e-4  # the free arm alone kept the clearance
+        else:
+            assert qdot_holder > 1e-2
+    assert moved[False] > 0.005
+
+
 # ---------------------------------------------------------------------------------------
 # Failures and bad inputs
 # ---------------------------------------------------------------------------------------
@@ -458,7 +551,7 @@ def _diving_tick():
 @pytest.mark.parametrize("solver", ["active_set", "osqp", "clarabel"])
 def test_failure_holds_with_a_reason(solver):
     qL, qR = hold_configuration()
-    qp = BimanualQP(QPParams(solver=solver), MODEL)
+    qp = BimanualQP(QPParams(solver=solver, collision_braking=False), MODEL)
     X = {a: tcp_pose(a, q) for a, q in zip(ARMS, (qL, qR), strict=True)}
     tube = [(0.02, 0.01)] * 2
     bad = qL.copy()
@@ -467,7 +560,8 @@ def test_failure_holds_with_a_reason(solver):
     assert not r.ok and r.reason == "non-finite input"
     assert np.all(r.qdot == 0) and not np.isnan(r.qdot).any() and r.objective == np.inf
     # Diving at 0.5 m/s toward the obstacle 1.5 cm above d_safe: no acceleration within
-    # the limits brakes in time, the QP is infeasible.
+    # the limits brakes to the damper's rate, the QP is infeasible (the collision rows
+    # as the damper gives them).
     q_near, qR, qdot_prev, X = _diving_tick()
     r = qp.solve(q_near, qR, qdot_prev, X, np.zeros((2, 6)), tube)
     assert not r.ok and r.reason
@@ -477,6 +571,38 @@ def test_failure_holds_with_a_reason(solver):
     # and the next tick, from rest, works again
     r = qp.solve(q_near, qR, np.zeros(14), X, np.zeros((2, 6)), tube)
     assert r.ok, r.reason
+
+
+def test_collision_rows_out_of_reach_brake_instead_of_failing():
+    """The diving tick of the failure test with the default collision_braking: the rows
+    the arm cannot meet within its bounds ask for the fraction gamma of the largest change
+    of their rate the bounds allow, the tick is solved exactly, and braking tick after
+    tick the hand stops short of the obstacle and backs out past d_safe."""
+    q_near, qR, qdot_prev, X = _diving_tick()
+    tube, V = [(0.02, 0.01)] * 2, np.zeros((2, 6))
+    qp = BimanualQP(QPParams(), MODEL)
+    p = qp.params
+    r = qp.solve(q_near, qR, qdot_prev, X, V, tube)
+    assert r.ok and r.refined, r.reason
+    d, J = MODEL.distance_constraints(
+        q_near, qR, influence_distance=p.influence_distance, num_constraints=p.num_collision_rows
+    )
+    lo, hi = qp._lo[:14], qp._hi[:14]
+    need, out_of_reach = collision_rates(p, d, J, qdot_prev, lo, hi)
+    assert out_of_reach.sum() >= 2  # several rows: each at its own best would conflict
+    rate = J @ r.qdot
+    assert np.all(rate >= need - 1e-9)
+    best = np.maximum(J * lo, J * hi).sum(axis=1)
+    assert np.all(need[out_of_reach] < best[out_of_reach])
+    assert np.all(rate[out_of_reach] > (J @ qdot_prev)[out_of_reach] + 0.01)  # it brakes
+    q, qdot, gaps = np.array([q_near, qR]), qdot_prev, []
+    for _ in range(50):
+        r = qp.solve(q[0], q[1], qdot, X, V, tube)
+        assert r.ok, r.reason
+        qdot = r.qdot
+        q = q + qdot.reshape(2, 7) * p.dt
+        gaps.append(MODEL.min_distances(q[0], q[1])["left_obstacle"])
+    assert min(gaps) > 0.0 and gaps[-1] > p.d_safe
 
 
 def test_bad_inputs_raise():
@@ -549,22 +675,42 @@ def _tick_inputs(rng, k):
 
 
 @needs_kernels
-@pytest.mark.parametrize("with_model", [True, False])
-def test_compiled_rows_equal_numpy_rows(with_model):
+@pytest.mark.parametrize("with_model, fixed", [(True, True), (True, False), (False, True)])
+def test_compiled_rows_equal_numpy_rows(with_model, fixed):
     """The compiled kernels build the numpy path's program (cost, rows, bounds), sigma_min
     and TCP Jacobians to rounding, tick after tick (the cooperative latch included), and
-    both solve it to the same qdot."""
+    both solve it to the same qdot; with the board fixed in the free arm's rows or not
+    (one-arm holds with the free hand at its grasp, near the board, give such rows)."""
     rng = np.random.default_rng(30)
-    make = (lambda **kw: BimanualQP(QPParams(**kw), MODEL)) if with_model else free_qp
+
+    def make(**kw):
+        if not with_model:
+            return free_qp(**kw)
+        return BimanualQP(QPParams(board_fixed_for_free_arm=fixed, **kw), MODEL)
+
     fast, slow = make(compiled=True), make(compiled=False)
     assert fast._compiled and not slow._compiled
-    solved = 0
+    solved = free_board_rows = 0
     for k in range(48):
         if k % 6 == 0:  # a new latch now and then; in between the latched pose is kept
             fast.reset()
             slow.reset()
         args = _tick_inputs(rng, k)
         a, b = fast.solve(*args), slow.solve(*args)
+        held = fast._held(args[6])
+        if with_model and len(held) == 1 and args[7] is not None:
+            free = "right" if held == ("left",) else "left"
+            cols = slice(0, 7) if held == ("left",) else slice(7, 14)
+            _, J, labels = MODEL.distance_constraints(
+                *args[:2], args[7], held, num_constraints=fast.params.num_collision_rows,
+                return_labels=True, board_fixed_for_free_arm=fixed,
+            )  # fmt: skip
+            for k_row, lab in enumerate(labels):
+                if lab.startswith(f"{free}:") and lab.endswith("|board"):
+                    free_board_rows += 1
+                    assert np.all(J[k_row, cols] == 0) == fixed
+                    rows = fast._M[fast._row_coll, :14]  # the row is the QP's (in any order)
+                    assert np.abs(rows - J[k_row]).max(axis=1).min() < 1e-9, lab
         for name in ("_Q", "_b", "_L", "_U"):
             x, y = getattr(fast, name), getattr(slow, name)
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
@@ -582,6 +728,7 @@ def test_compiled_rows_equal_numpy_rows(with_model):
             np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
             assert a.objective == pytest.approx(b.objective, rel=1e-10, abs=1e-12)
     assert solved >= 36
+    assert free_board_rows >= 10 or not with_model
 
 
 @needs_kernels
@@ -737,3 +884,28 @@ def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
         assert a.ok == b.ok, (a.reason, b.reason)
         if a.ok and b.refined:
             np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-7)
+
+
+@needs_kernels
+def test_compiled_rows_equal_numpy_rows_when_collision_rows_are_out_of_reach():
+    """Along the braking of the diving tick (collision rows out of reach within the
+    bounds, which ask for a fraction of what the bounds allow), the compiled and numpy
+    programs and solutions agree."""
+    q_near, qR, qdot_prev, X = _diving_tick()
+    tube, V = [(0.02, 0.01)] * 2, np.zeros((2, 6))
+    fast, slow = (BimanualQP(QPParams(compiled=c), MODEL) for c in (True, False))
+    q, qdot, replaced = np.array([q_near, qR]), qdot_prev, 0
+    for _ in range(10):
+        a, b = fast.solve(q[0], q[1], qdot, X, V, tube), slow.solve(q[0], q[1], qdot, X, V, tube)
+        assert a.ok and b.ok, (a.reason, b.reason)
+        for name in ("_L", "_U", "_M"):
+            x, y = getattr(fast, name), getattr(slow, name)
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
+        d, J = MODEL.distance_constraints(*q, num_constraints=fast.params.num_collision_rows)
+        need, out_of_reach = collision_rates(fast.params, d, J, qdot, fast._lo[:14], fast._hi[:14])
+        np.testing.assert_allclose(fast._L[fast._row_coll], need, rtol=0, atol=1e-12)
+        replaced += int(out_of_reach.sum())
+        qdot = a.qdot
+        q = q + qdot.reshape(2, 7) * fast.params.dt
+    assert replaced >= 5

@@ -63,7 +63,13 @@ P_INFLUENCE = 16
 P_COOP_GAIN = 17
 P_REPULSION = 18  # 1: the repulsive field is on (boxes and eta > 0)
 P_RADII = 19  # 1 / sqrt(3): half-width of the cube inscribed in a ball of radius 1
-NUM_P = 20
+P_COLL_BRAKING = 20  # 1: the collision rows account for the acceleration limits
+P_COLL_BRAKE = 21  # gamma: the fraction of a row's deceleration they count on
+NUM_P = 22
+#: Smallest deceleration a_d [m/s^2] that the collision rows' braking counts on (a row
+#: whose rate barely depends on the joints would otherwise ask for a closing speed of
+#: about the square root of its rounding errors).
+COLL_DECEL_FLOOR = 1e-3
 
 # Outcomes of qp_solve.
 SOLVED = 0
@@ -481,9 +487,10 @@ def qp_rows(
     par (NUM_P,): scalars (P_*); box_R, box_t, box_h the static boxes; lim (5, 14):
     buffered joint limits lo, hi, velocity limits, acceleration limits times dt, twice the
     acceleration limits. Writes Q, b, the variable entries of M, L, U (rows: 24 tube, K
-    collision, 6 cooperation; then the bounds), J (2, 6, 7) the TCP Jacobians, sigma (2,)
-    and X_WTcp (2, 4, 4); out[0] = c (the cost's constant), out[1] = the smallest
-    collision distance (inf: none below the influence distance).
+    collision (with ``par[P_COLL_BRAKING]``: braking within the acceleration limits), 6
+    cooperation; then the bounds), J (2, 6, 7) the TCP Jacobians, sigma (2,) and X_WTcp
+    (2, 4, 4); out[0] = c (the cost's constant), out[1] = the smallest collision distance
+    (inf: none below the influence distance).
     """
     dt = par[P_DT]
     k1 = par[P_K_TRACK]
@@ -574,12 +581,22 @@ def qp_rows(
             width = half * inv_dt
             U[r] = centre + width
             L[12 + r] = centre - width
-    # Collision rows: J_d qdot >= min(xi (d_safe - d) / dt, v_rec).
+    # Collision rows: J_d qdot >= min(xi (d_safe - d) / dt, v_rec), and with braking
+    # >= -sqrt(2 gamma a_d (d - d_safe)), a_d = sum_j |J_dj| a_max_j (floored).
     K = d.shape[0]
+    braking = par[P_COLL_BRAKING] > 0.0
     for k in range(K):
         for j in range(14):
             M[24 + k, j] = Jd[k, j]
-        L[24 + k] = min((par[P_COLL_GAIN] / dt) * (par[P_D_SAFE] - d[k]), par[P_V_RECOVERY])
+        lb = min((par[P_COLL_GAIN] / dt) * (par[P_D_SAFE] - d[k]), par[P_V_RECOVERY])
+        x = d[k] - par[P_D_SAFE]
+        if braking and x > 0.0:
+            a_d = 0.0
+            for j in range(14):
+                a_d += abs(Jd[k, j]) * lim[3, j]
+            a_d = max(a_d * inv_dt, COLL_DECEL_FLOOR)
+            lb = max(lb, -math.sqrt(2.0 * par[P_COLL_BRAKE] * a_d * x))
+        L[24 + k] = lb
     out[1] = d[0] if K > 0 and d[0] < par[P_INFLUENCE] else np.inf
     # Cooperation rows.
     rc = 24 + K
@@ -653,6 +670,19 @@ def qp_rows(
         lo = min(max(lo_va, -room_lo), hi_va)
         L[m + j] = lo
         U[m + j] = max(min(hi_va, room_hi), lo)
+    # A collision row that no qdot within the bounds meets asks for the fraction gamma of
+    # the largest change of its rate that they allow (BimanualQP._rows_numpy).
+    if braking:
+        for k in range(K):
+            best = 0.0
+            for j in range(14):
+                g = Jd[k, j]
+                best += max(g * L[m + j], g * U[m + j])
+            if L[24 + k] > best:
+                rate = 0.0
+                for j in range(14):
+                    rate += Jd[k, j] * min(max(qdot_prev[j], L[m + j]), U[m + j])
+                L[24 + k] = rate + par[P_COLL_BRAKE] * (best - rate)
 
 
 # ---------------------------------------------------------------------------------------

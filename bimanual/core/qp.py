@@ -59,7 +59,35 @@ Constraints (Eq. 22)
   (xi_d = 1 would be the plain linearisation ``d + J_d qdot dt >= d_safe``, which lets
   the arm arrive at full speed and then cannot brake within the acceleration limits);
   a pair already closer than d_safe must separate, at up to v_rec
-  (``collision_recovery_speed``). Padding rows are ``0 >= d_safe - influence``.
+  (``collision_recovery_speed``). Padding rows have J_d = 0 and always hold.
+  J_d is the rows' joint gradient, with one exception (``board_fixed_for_free_arm``, on
+  by default): while one arm holds the board and the other is free (releasing, reaching,
+  grasping), the rows between the free arm's bodies and the board take the board as
+  fixed (its part of J_d is zero), so the free arm alone keeps clear of it and the holder
+  keeps tracking its reference (with the board's true gradient, the lone holder would
+  carry the board away from an approaching hand, off its planned pose, and the hold's
+  grasp load with it). The board's rows against the table and the obstacle, the holder's
+  own rows, and every row while both arms hold use the true gradient.
+  The damper alone would let an arm approach at any speed the velocity limits allow and
+  then ask for a deceleration of xi_d / dt times its closing speed, beyond what its
+  acceleration limits give. With ``collision_braking`` (on by default) the rows account
+  for those limits, as the joint damper does. With ``a_d = sum_j |J_dj| a_max_j`` the
+  largest deceleration of the row's rate (at least 1e-3 m/s^2) and gamma
+  (``collision_brake_fraction`` = 0.5) the fraction of it counted on, a pair at
+  d >= d_safe closes no faster than gamma a_d brakes from before d_safe:
+  ``J_d qdot >= -min(xi_d (d - d_safe) / dt, sqrt(2 gamma a_d (d - d_safe)))``. A row
+  that no qdot within the joint velocity bounds above meets (the arm arrived too fast
+  all the same, the row's gradient changed, or it must separate faster than it can
+  reverse) asks instead for the fraction gamma of the largest change of its rate that
+  those bounds allow in the tick: ``J_d qdot >= r0 + gamma (r_max - r0)``, with r0 its
+  rate at qdot_prev (clipped to the bounds) and r_max its largest value over the
+  bounds. The arm then brakes along the row, as at the joint limits, instead of failing
+  the tick, and tick after tick its closing speed falls by at least gamma of what one
+  tick's acceleration can take off it; gamma < 1 leaves room for several such rows at
+  once (r_max itself would not: two rows of one arm usually need different corners of
+  the bounds). Rows can still contradict one another or the cooperation rows (a body
+  squeezed between two others; a hold that begins with one arm still moving), and then
+  the tick fails.
 - Cooperation, while both arms hold the board: the two TCPs move as one rigid body,
   ``omega_R = omega_L + k_c e_rot`` and ``v_R = v_L + omega_L x (p_R - p_L) + k_c e_pos``,
   where e is the pose error of the right TCP against ``X_WTcpL X_LR`` and X_LR the
@@ -208,6 +236,16 @@ class QPParams:
         influence_distance: pairs closer than this give collision rows [m].
         num_collision_rows: collision rows per tick (fixed program size) [-].
         cache_margin: candidate margin of the collision rows' tracker [m].
+        board_fixed_for_free_arm: in a one-arm hold, the rows between the free arm and
+            the board treat the board as fixed (module docstring); False: the board moves
+            with its holder in every row (the true gradient).
+        collision_braking: the collision rows account for the acceleration limits
+            (module docstring): an approach no faster than the arms can brake from
+            before d_safe, and a row that no qdot within the joint velocity bounds meets
+            asks for what they allow; False: the damper alone, and a tick fails when the
+            arms cannot brake to it.
+        collision_brake_fraction: gamma, the fraction of a row's deceleration within the
+            acceleration limits that the braking counts on, in (0, 1] [-].
         coop_gain: k_c, drift correction of the cooperative constraint [1/s].
         slack_max: largest slack [m or rad]; inf: the tube alone never makes the QP
             infeasible.
@@ -252,6 +290,9 @@ class QPParams:
     influence_distance: float = DEFAULT_INFLUENCE_DISTANCE
     num_collision_rows: int = 12
     cache_margin: float = DEFAULT_CACHE_MARGIN
+    board_fixed_for_free_arm: bool = True
+    collision_braking: bool = True
+    collision_brake_fraction: float = 0.5
     coop_gain: float = 5.0
     slack_max: float = np.inf
     solver: str = "active_set"
@@ -277,7 +318,7 @@ class QPParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise QPError(f"QPParams.{name} must be >= 0 and finite, got {value}")
-        for name in ("joint_damper_gain", "collision_gain"):
+        for name in ("joint_damper_gain", "collision_gain", "collision_brake_fraction"):
             value = getattr(self, name)
             if not 0 < value <= 1:
                 raise QPError(f"QPParams.{name} must be in (0, 1], got {value}")
@@ -503,6 +544,7 @@ class BimanualQP:
                 influence_distance=p.influence_distance,
                 cache_margin=p.cache_margin,
                 compiled=p.compiled,
+                board_fixed_for_free_arm=p.board_fixed_for_free_arm,
             )
             self._boxes = [(b.X_WBox, b.size) for b in collision_model.boxes]
         else:
@@ -608,6 +650,8 @@ class BimanualQP:
         par[K.P_COOP_GAIN] = p.coop_gain
         par[K.P_REPULSION] = float(bool(self._boxes) and p.eta_rep > 0)
         par[K.P_RADII] = self._inv_sqrt3
+        par[K.P_COLL_BRAKING] = float(p.collision_braking)
+        par[K.P_COLL_BRAKE] = p.collision_brake_fraction
         self._par = par
         self._lim = np.stack(
             (self._lim_lo, self._lim_hi, self._v_max, self._a_dt, self._two_a2[:14])
@@ -856,12 +900,18 @@ class BimanualQP:
         ub[:12] = center + width
         lb[12:24] = center - width
 
-        # Collision rows: J_d qdot >= xi (d_safe - d) / dt.
+        # Collision rows: J_d qdot >= min(xi (d_safe - d) / dt, v_rec), and with braking
+        # >= -sqrt(2 gamma a_d (d - d_safe)), a_d = sum_j |J_dj| a_max_j (floored).
         if self._K:
             A[self._row_coll, :14] = Jd
-            lb[self._row_coll] = np.minimum(
+            need = np.minimum(
                 (p.collision_gain / p.dt) * (p.d_safe - d), p.collision_recovery_speed
             )
+            if p.collision_braking:
+                a_d = np.maximum(np.abs(Jd) @ self._a_dt * (1.0 / p.dt), _kernels.COLL_DECEL_FLOOR)
+                gap = np.maximum(d - p.d_safe, 0.0)
+                need = np.maximum(need, -np.sqrt((2.0 * p.collision_brake_fraction) * a_d * gap))
+            lb[self._row_coll] = need
             d_min = float(d[0]) if d[0] < p.influence_distance else np.inf
         else:
             d_min = np.inf
@@ -879,8 +929,18 @@ class BimanualQP:
                 ub[self._row_coop] = np.inf
                 self._coop_active = False
 
-        # Bounds: velocity, acceleration, joint position damper.
+        # Bounds: velocity, acceleration, joint position damper; then a collision row that
+        # no qdot within them meets asks for a fraction of what they allow.
         self._joint_bounds(q.reshape(-1), qdot_prev)
+        if self._K and p.collision_braking:
+            lo, hi = self._lo[:14], self._hi[:14]
+            rows = lb[self._row_coll]
+            best = np.maximum(Jd * lo, Jd * hi).sum(axis=1)
+            out_of_reach = rows > best
+            if out_of_reach.any():
+                rate = Jd @ np.minimum(np.maximum(qdot_prev, lo), hi)
+                rate += p.collision_brake_fraction * (best - rate)
+                lb[self._row_coll] = np.where(out_of_reach, rate, rows)
         return c, sigma, d_min
 
     # The solve ---------------------------------------------------------------------------
