@@ -995,6 +995,16 @@ class ProMPTrajectorySource(LeafSystem):
         return self._memo[1][arm]
 
 
+def effective_path_options(options: PathOptions, timeline_options: TimelineOptions) -> PathOptions:
+    """``options`` with ``approach_s`` raised, if needed, so that the straight retreat and
+    approach (minimum-jerk, peak speed 1.875 d / T) keep to the timeline's TCP speed limit
+    by themselves once the motion is long."""
+    approach_s = 1.02 * 1.875 * options.approach_distance_m / timeline_options.max_tcp_speed_m_s
+    if approach_s > options.approach_s:
+        return dataclasses.replace(options, approach_s=approach_s)
+    return options
+
+
 def MakeProMPTrajectorySource(
     plan: Plan,
     timeline_options: TimelineOptions | None = None,
@@ -1021,65 +1031,25 @@ def MakeProMPTrajectorySource(
     growing bracket and bisection find it, building only that segment's paths.
     """
     timeline_options = timeline_options or TimelineOptions()
-    options = options or PathOptions()
-    # The straight retreat and approach (minimum-jerk, peak speed 1.875 d / T) must keep
-    # to the speed limit by themselves once the motion is long.
-    approach_s = 1.02 * 1.875 * options.approach_distance_m / timeline_options.max_tcp_speed_m_s
-    if approach_s > options.approach_s:
-        options = dataclasses.replace(options, approach_s=approach_s)
+    options = effective_path_options(options or PathOptions(), timeline_options)
     promp = promp or default_promp()
     timeline = PlanTimeline(plan, timeline_options)
     offsets: dict[int, np.ndarray] = {}
     warnings: list[str] = []
     reach_paths: dict[int, str] = {}
     straight_s: dict[int, float] = {}
-    boxes = [] if collision_model is None else list(collision_model.boxes)
-
-    def detour_for(timing: SegmentTiming, opts: PathOptions) -> np.ndarray | None:
-        if collision_model is None:
-            return None
-        seg = plan.segments[timing.index]
-        board = Box("board", collision_model.board_size, seg.X_WB)
-        start, goal, retreat, approach = _reach_setup(plan, timeline, timing)
-        joints = _reach_joints(plan, timeline, timing)
-        return reach_detour(
-            promp,
-            start,
-            goal,
-            [board, *boxes],
-            seg.X_WB[:3, 2],
-            opts,
-            retreat=retreat,
-            approach=approach,
-            joints=joints,
-            arm_clearance=ArmBoardClearance(collision_model, plan, timing, joints, seg),
-        )
 
     for timing in timeline.segments:
+        if timing.kind not in ("carry", "reach"):
+            continue
         k = timing.index
-        seg, prev = plan.segments[k], timeline.configuration_before(k)
-        if timing.kind == "carry" and collision_model is not None:
-            size = collision_model.board_size
-            lift = carry_lift(promp, prev.X_WB, seg.X_WB, size, boxes, options)
-            if lift > 0.0:
-                offsets[k] = np.array([0.0, 0.0, lift])
-            warnings += carry_warnings(k, promp, prev.X_WB, seg.X_WB, lift, size, boxes, options)
-        elif timing.kind == "reach":
-            mode = options.reach_path
-            opts = dataclasses.replace(options, reach_path="imitation" if mode == "auto" else mode)
-            detour = detour_for(timing, opts)
-            if mode == "auto":  # the imitation path, unless the arm cannot follow it
-                arm = timing.arm
-                path = segment_paths(plan, timeline, timing, promp, opts, detour)[arm]
-                if follow_path(plan.X_WBase[arm], prev.q[arm], path).limit_hit is not None:
-                    opts = dataclasses.replace(options, reach_path="joint")
-                    detour = detour_for(timing, opts)
-            reach_paths[k] = opts.reach_path
+        motion = segment_motion(plan, timeline, timing, promp, options, collision_model)
+        if motion.offset is not None:
+            offsets[k] = motion.offset
+        if motion.reach_path is not None:
+            reach_paths[k] = motion.reach_path
             straight_s[k] = _straight_motion_s(plan, timeline, timing, options, timeline_options)
-            if detour is not None and np.any(detour):
-                offsets[k] = detour
-            if collision_model is not None:
-                warnings += reach_warnings(plan, timeline, timing, opts)
+        warnings += motion.warnings
 
     def options_of(k: int) -> PathOptions:
         if k in reach_paths:
@@ -1144,21 +1114,9 @@ def MakeProMPTrajectorySource(
         reach_paths={k: (reach_paths[k], straight_s[k]) for k in reach_paths},
     )
     for timing in timeline.segments:
-        if timing.kind not in ("carry", "reach"):
-            continue
-        start = timeline.configuration_before(timing.index)
-        arms = plan.segments[timing.index].holding() if timing.kind == "carry" else (timing.arm,)
-        for arm in arms:
-            path = source.path(timing.index, arm)
-            hit = follow_path(plan.X_WBase[arm], start.q[arm], path).limit_hit
-            if hit is not None:
-                warnings.append(
-                    f"segment {timing.index} ({timing.kind}): following its path from the "
-                    f"plan's joint positions, the {arm} arm runs into the limit of joint "
-                    f"{hit[1] + 1} at {100 * hit[0] / path.duration_s:.0f}% of the motion (no "
-                    "continuous motion of its joints goes along the path from there: the "
-                    "plan's next configuration is on another IK branch, or out of reach)"
-                )
+        if timing.kind in ("carry", "reach"):
+            paths = {a: source.path(timing.index, a) for a in ARMS}
+            warnings += limit_warnings(plan, timeline, timing, paths)
     source._warnings = warnings
     source._carry_wrenches = {
         t.index: carry_hold_wrenches(plan, timeline, t, source._paths[t.index])
@@ -1166,6 +1124,120 @@ def MakeProMPTrajectorySource(
         if t.kind == "carry"
     }
     return timeline, source
+
+
+@dataclass(frozen=True)
+class SegmentMotion:
+    """How a carry or reach segment's paths are made (:func:`segment_motion`).
+
+    Attributes:
+        offset: the bell-shaped offset (3,) [m] of its path (a carry's lift along z, a
+            reach's detour), or None.
+        reach_path: a reach's middle part, ``"imitation"`` or ``"joint"``; None for a carry.
+        warnings: what its paths cannot do as the plan wants, one sentence each.
+    """
+
+    offset: np.ndarray | None
+    reach_path: str | None
+    warnings: list[str]
+
+
+def segment_motion(
+    plan: Plan,
+    timeline: PlanTimeline,
+    timing: SegmentTiming,
+    promp: ProMP,
+    options: PathOptions,
+    collision_model: WorkcellCollisionModel | None,
+) -> SegmentMotion:
+    """The lift or detour and the reach mode of one carry or reach segment, and the
+    warnings about its path that do not depend on its timing (the module docstring; the
+    same decisions as :func:`MakeProMPTrajectorySource`, which calls this per segment).
+
+    A carry is lifted (:func:`carry_lift`) until its board clears the static boxes by
+    ``options.board_clearance_m`` (warnings: :func:`carry_warnings`). A reach in ``"auto"``
+    mode takes the imitation path unless its arm, following it from the plan's joint
+    positions (:func:`follow_path`), runs into a joint limit, else the joint path; its
+    middle part detours along the board's normal (:func:`reach_detour`) until the open
+    hand and the arm clear the board and the static boxes (warnings: :func:`reach_warnings`).
+    Without a collision model there are no lifts, detours or warnings."""
+    k = timing.index
+    seg, prev = plan.segments[k], timeline.configuration_before(k)
+    boxes = [] if collision_model is None else list(collision_model.boxes)
+    if timing.kind == "carry":
+        if collision_model is None:
+            return SegmentMotion(None, None, [])
+        size = collision_model.board_size
+        lift = carry_lift(promp, prev.X_WB, seg.X_WB, size, boxes, options)
+        warnings = carry_warnings(k, promp, prev.X_WB, seg.X_WB, lift, size, boxes, options)
+        return SegmentMotion(np.array([0.0, 0.0, lift]) if lift > 0.0 else None, None, warnings)
+    if timing.kind != "reach":
+        raise ValueError(f"segment {k} is a {timing.kind}, not a carry or a reach")
+
+    def detour_for(opts: PathOptions) -> np.ndarray | None:
+        if collision_model is None:
+            return None
+        board = Box("board", collision_model.board_size, seg.X_WB)
+        start, goal, retreat, approach = _reach_setup(plan, timeline, timing)
+        joints = _reach_joints(plan, timeline, timing)
+        return reach_detour(
+            promp,
+            start,
+            goal,
+            [board, *boxes],
+            seg.X_WB[:3, 2],
+            opts,
+            retreat=retreat,
+            approach=approach,
+            joints=joints,
+            arm_clearance=ArmBoardClearance(collision_model, plan, timing, joints, seg),
+        )
+
+    mode = options.reach_path
+    opts = dataclasses.replace(options, reach_path="imitation" if mode == "auto" else mode)
+    detour = detour_for(opts)
+    if mode == "auto":  # the imitation path, unless the arm cannot follow it
+        arm = timing.arm
+        path = segment_paths(plan, timeline, timing, promp, opts, detour)[arm]
+        if follow_path(plan.X_WBase[arm], prev.q[arm], path).limit_hit is not None:
+            opts = dataclasses.replace(options, reach_path="joint")
+            detour = detour_for(opts)
+    warnings = [] if collision_model is None else reach_warnings(plan, timeline, timing, opts)
+    offset = detour if detour is not None and np.any(detour) else None
+    return SegmentMotion(offset, opts.reach_path, warnings)
+
+
+def moving_arms(plan: Plan, timing: SegmentTiming) -> tuple[str, ...]:
+    """The arms whose TCPs move in a segment: a carry's holders, a reach's arm."""
+    if timing.kind == "carry":
+        return plan.segments[timing.index].holding()
+    if timing.kind == "reach":
+        return (timing.arm,)
+    return ()
+
+
+def limit_warnings(
+    plan: Plan,
+    timeline: PlanTimeline,
+    timing: SegmentTiming,
+    paths: Mapping[str, SampledPath],
+) -> list[str]:
+    """A sentence for each moving arm of a carry or reach that, following its path from
+    the plan's joint positions (:func:`follow_path`), runs into a joint limit."""
+    start = timeline.configuration_before(timing.index)
+    out = []
+    for arm in moving_arms(plan, timing):
+        path = paths[arm]
+        hit = follow_path(plan.X_WBase[arm], start.q[arm], path).limit_hit
+        if hit is not None:
+            out.append(
+                f"segment {timing.index} ({timing.kind}): following its path from the "
+                f"plan's joint positions, the {arm} arm runs into the limit of joint "
+                f"{hit[1] + 1} at {100 * hit[0] / path.duration_s:.0f}% of the motion (no "
+                "continuous motion of its joints goes along the path from there: the "
+                "plan's next configuration is on another IK branch, or out of reach)"
+            )
+    return out
 
 
 def _straight_motion_s(
