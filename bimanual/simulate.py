@@ -26,8 +26,20 @@ optionally a Meshcat recording, its HTML replay and the log file (``.npz``) are 
 (atomically).
 
 The simulated board is the task's (size and mass from ``plan.task.board``), placed at
-the plan's initial board pose. The plant steps at ``SimulationOptions.plant_time_step_s``
-(2 ms; the scenario's 1 ms with None).
+the plan's initial board pose. Carries and reaches with a joint ``path`` (the baselines
+that plan in joint space) follow it with the plan's timing, tracked in joint space
+through its forward kinematics (:mod:`bimanual.systems.promp_source`); the others follow
+the trajectory source's own paths.
+
+A plan that records ``planner["params"]["motion"]["manipulability"] = false`` (the
+ablation, :mod:`bimanual.planners.ablation`) is controlled without the QP's
+manipulability term: ``QPParams.k_manip`` = 0 in the options' QP parameters, whatever
+they set (:func:`PlanQPParams`; a ``make_controller`` gets these options too). The log
+records the weight the controller used, ``qp_k_manip`` (nan: unknown, for a custom
+controller without a QP whose options give no QP parameters).
+
+The plant steps at ``SimulationOptions.plant_time_step_s`` (2 ms; the scenario's 1 ms
+with None).
 
 The controller's side of the wiring: its collision model samples the board's edges every
 ``board_edge_spacing_m`` (1 cm) and keeps pairs ``d_safe`` = 5 mm apart
@@ -97,7 +109,8 @@ class SimulationOptions:
             defaults). The default, :func:`default_qp_params`, keeps pairs 5 mm apart
             (``d_safe``) instead of 1 cm: a hand at its grasp, fingers open, is 8.4 mm from
             the board it straddles, and with 1 cm the QP would push an approaching hand
-            back out of its grasp.
+            back out of its grasp. A plan that leaves the manipulability term out gets
+            them with ``k_manip`` = 0 (:func:`PlanQPParams`).
         board_edge_spacing_m: spacing of the board's edge samples in the controller's
             collision rows [m] (``WorkcellCollisionModel(board_edge_spacing=...)``): a row
             is at most half of it below the exact distance, so with ``d_safe`` the QP
@@ -147,6 +160,26 @@ def default_qp_params() -> QPParams:
     return QPParams(d_safe=0.005)
 
 
+def PlanManipulability(plan: Plan) -> bool:
+    """Whether the plan wants the QP's manipulability term: False when it records
+    ``planner["params"]["motion"]["manipulability"]`` false (the ablation), else True."""
+    params = (plan.planner or {}).get("params") or {}
+    motion = params.get("motion") if isinstance(params, Mapping) else None
+    if not isinstance(motion, Mapping):
+        return True
+    return bool(motion.get("manipulability", True))
+
+
+def PlanQPParams(plan: Plan, qp_params: QPParams | None) -> QPParams | None:
+    """The QP parameters a plan is simulated with: ``qp_params`` (None: the controller's
+    defaults, :class:`QPParams`), with ``k_manip`` = 0 when the plan leaves the
+    manipulability term out (:func:`PlanManipulability`); None stays None when the term
+    is kept."""
+    if PlanManipulability(plan):
+        return qp_params
+    return dataclasses.replace(QPParams() if qp_params is None else qp_params, k_manip=0.0)
+
+
 @dataclass
 class SimulationDiagram:
     """A built simulation and its parts (:func:`MakeSimulationDiagram`).
@@ -157,6 +190,8 @@ class SimulationDiagram:
             logger, log_sink: its systems (force_sequencer None when the plan performs no
             operation).
         plan, scenario, timeline: what it simulates (scenario with the task's board).
+        options: the options it was built with (``qp_params`` as :func:`PlanQPParams`
+            makes them for the plan).
         arm_instances: per plan arm ("left", "right"), the station's model instance name.
         station_grasps: per model instance name, the grasps whose welds are declared.
     """
@@ -175,6 +210,7 @@ class SimulationDiagram:
     timeline: PlanTimeline
     arm_instances: dict[str, str]
     station_grasps: dict[str, list[Grasp]]
+    options: SimulationOptions = field(default_factory=SimulationOptions)
 
 
 @dataclass
@@ -295,6 +331,9 @@ def MakeSimulationDiagram(
         PlanError: the plan does not fit the workcell or its timeline is inconsistent.
     """
     options = options or SimulationOptions()
+    qp_params = PlanQPParams(plan, options.qp_params)
+    if qp_params is not options.qp_params:
+        options = dataclasses.replace(options, qp_params=qp_params)
     scenario = ScenarioForPlan(plan, scenario, options.plant_time_step_s)
     arm_instances = dict(zip(ARMS, scenario.arms, strict=True))
     collision_model = WorkcellCollisionModel.from_scenario(scenario)
@@ -445,7 +484,18 @@ def MakeSimulationDiagram(
         timeline=timeline,
         arm_instances=arm_instances,
         station_grasps=station_grasps,
+        options=options,
     )
+
+
+def _controller_k_manip(sim: SimulationDiagram) -> float:
+    """The manipulability weight of the diagram's controller (its QP's, else the options'
+    QP parameters'; nan: unknown)."""
+    if hasattr(sim.controller, "qp"):
+        return float(sim.controller.qp().params.k_manip)
+    if isinstance(sim.options.qp_params, QPParams):
+        return float(sim.options.qp_params.k_manip)
+    return float("nan")
 
 
 def GraspError(
@@ -629,6 +679,7 @@ def SimulatePlan(
     log["wall_time_s"] = np.array(wall)
     log["abort_reason"] = np.array("" if abort is None else abort)
     log["weld_on"] = np.array(weld_errors, dtype=float).reshape(-1, 4)
+    log["qp_k_manip"] = np.array(_controller_k_manip(sim))
     result_metrics = metrics.compute_metrics(log)
     if log_path is not None:
         SaveLog(log_path, log)

@@ -349,13 +349,68 @@ def test_both_arms_release(builder, regrasp_plan, scenario):
 
 
 def test_reach_without_grasp(regrasp_plan, scenario):
+    """Without the grasp after it the reach parks the arm (allowed), but the carry that
+    follows changes the free arm's grasp: that is reported."""
     plan = copy.deepcopy(regrasp_plan)
     del plan.segments[6]  # the grasp after the reach
     report = check(plan, scenario)
-    assert problems_with(
-        report, "segment 5 (reach)", "right arm's reach is not followed by its grasp"
-    )
+    assert not problems_with(report, "segment 5 (reach)")
     assert problems_with(report, "segment 6 (carry)", "right grasp changed from None to")
+
+
+def _parked(builder, plan, k: int, arm: str, dp) -> np.ndarray:
+    """The joints of ``arm`` with its TCP moved by dp (3,) [m] in the world from where it
+    is at segment k (IK nearest to its joints there)."""
+    q = plan.segments[k].q[arm]
+    X = builder.model.X_WBase[arm] @ K.forward_kinematics(q)
+    X[:3, 3] += dp
+    X_BaseG = np.linalg.inv(builder.model.X_WBase[arm]) @ X
+    q_new, ok = K.best_ik(X_BaseG, K.sample_q7(16), q)
+    assert ok
+    return q_new
+
+
+def _parking_reach(builder, after, arm, q_arm):
+    q = {a: np.array(after.q[a]) for a in ARMS}
+    q[arm] = q_arm
+    G = {a: None if after.grasp[a] is None else _edge(builder, after.grasp[a].id) for a in ARMS}
+    return builder.config(after.X_WB, G, q, "reach", intermediate=True)
+
+
+def _edge(builder, grasp_id):
+    return edge_grasp(builder.size, *_parse(grasp_id))
+
+
+def test_parking_reach_in_the_middle_of_a_plan(builder, regrasp_plan, scenario):
+    """After its release the right arm moves up and away (a reach not followed by a
+    grasp), then reaches for its new grasp: a valid plan."""
+    plan = copy.deepcopy(regrasp_plan)
+    q_up = _parked(builder, plan, 4, "right", [0.0, 0.0, 0.12])
+    plan.segments.insert(5, _parking_reach(builder, plan.segments[4], "right", q_up))
+    assert [s.kind for s in plan.segments[4:8]] == ["release", "reach", "reach", "grasp"]
+    report = check(plan, scenario)
+    assert report.ok, report.problems
+
+
+def test_parking_reach_ends_a_plan(builder, regrasp_plan, scenario):
+    """A plan whose last operation is done before a one-arm hold, and whose last segments
+    release and park the free arm (as a baseline's may end): valid."""
+    plan = copy.deepcopy(regrasp_plan)
+    plan.task = Task(board=builder.board, seed=None, operations=OPS[:2])
+    plan.segments = plan.segments[:5]
+    q_up = _parked(builder, plan, 4, "right", [0.0, 0.0, 0.12])
+    plan.segments.append(_parking_reach(builder, plan.segments[4], "right", q_up))
+    report = check(plan, scenario)
+    assert report.ok, report.problems
+    # Parked into the board instead: its open hand is checked against the board (it is
+    # at no grasp), and the collision is reported.
+    into = copy.deepcopy(plan)
+    X_WG = into.segments[4].X_WB @ into.segments[3].grasp["right"].X_BG
+    q_in = _parked(builder, into, 4, "right", 0.04 * X_WG[:3, 2])  # 4 cm in along z_G
+    into.segments[5] = _parking_reach(builder, into.segments[4], "right", q_in)
+    report = check(into, scenario)
+    assert problems_with(report, "segment 5 (reach)", "collision", "right_board")
+    assert len(report.problems) == 1, report.problems
 
 
 def test_reach_moving_the_holder(regrasp_plan, scenario):

@@ -19,9 +19,11 @@ Segment kinds (:mod:`bimanual.core.plan`), against the previous configuration (t
     initial one for segment 0), "unchanged" to ``pose_tol``:
     ``operate``: the same configuration; ``carry``: the same grasps, someone holds;
     ``release``: one arm's grasp becomes null, board pose and both q unchanged;
-    ``reach``: board pose, grasps and the holding arms' q unchanged, a free arm moves and
-    the next segment is that arm's ``grasp``; ``grasp``: one null grasp becomes set,
-    board pose and both q unchanged.
+    ``reach``: board pose, grasps and the holding arms' q unchanged, a free arm moves;
+    either the next segment is that arm's ``grasp``, or the reach parks the arm: it
+    moves away and stays free (a parking reach, e.g. the last segments of a baseline
+    plan; whatever follows is checked as usual, e.g. a carry that would change its
+    grasp); ``grasp``: one null grasp becomes set, board pose and both q unchanged.
 Every configuration (initial and each segment's end):
     the board is held by at least one arm; each grasp's X_BG is the one its id names
     (:func:`bimanual.core.grasps.edge_grasp` on the task's board, 1e-6) and the same
@@ -31,8 +33,9 @@ Every configuration (initial and each segment's end):
     collision (:class:`bimanual.core.collision.WorkcellCollisionModel` of the scenario,
     signed distance >= ``collision_margin``): holding arms close their fingers on the
     board's thickness, the others open them fully (0.08 m); an arm that has just
-    released (``release``) or reached (``reach``) a grasp is parked at it and its
-    gripper is not checked against the board until it or the board moves.
+    released (``release``) or reached (a ``reach`` followed by its ``grasp``) a grasp is
+    parked at it and its gripper is not checked against the board until it or the board
+    moves (an arm a parking reach moves is checked like any free arm).
 Joint paths (a segment's optional ``path``, :mod:`bimanual.core.plan`):
     only on ``carry`` and ``reach`` segments; times from 0, strictly increasing, ending at
     the segment's ``duration_s``; the first sample at the previous configuration's
@@ -464,11 +467,9 @@ class _Checker:
                 free = [a for a in ARMS if s.grasp[a] is None]
                 if not free:
                     self.problem(where, "reach with both arms holding the board")
-                moved = [a for a in free if not same_q[a]]
-                for a in moved:
-                    nxt = segs[i + 1] if i + 1 < len(segs) else None
-                    if nxt is None or nxt.kind != "grasp" or nxt.grasp[a] is None:
-                        self.problem(where, f"the {a} arm's reach is not followed by its grasp")
+                # A free arm that moves reaches for its next grasp, or else parks (moves
+                # away and stays free): both are allowed, only the first is parked at a
+                # grasp (below).
             # Parked arms (exempt from the board check): set at release/reach, kept while
             # neither the arm nor the board moves.
             for a in ARMS:
@@ -483,8 +484,10 @@ class _Checker:
                     if prev.grasp[a] is not None and s.grasp[a] is None:
                         parked[a] = (s.X_WB, s.q[a])
             if s.kind == "reach":
+                nxt = segs[i + 1] if i + 1 < len(segs) else None
                 for a in ARMS:
-                    if s.grasp[a] is None and not same_q[a]:
+                    grasps = nxt is not None and nxt.kind == "grasp" and nxt.grasp[a] is not None
+                    if s.grasp[a] is None and not same_q[a] and grasps:
                         parked[a] = (s.X_WB, s.q[a])
             self.parked[i + 1] = tuple(a for a in ARMS if parked[a] is not None)
             prev = s
@@ -574,7 +577,7 @@ class _Checker:
             D = self.model.min_distances(qL[bad], qR[bad], X[bad], held_by=held, finger_openings=w)
             for j, k in enumerate(bad):
                 pairs = [f"{n} {d[j] * 1e3:.1f} mm" for n, d in D.items() if d[j] < margin]
-                self.problem(self.configs[k][0], f"collision: {', '.join(pairs)}")
+                self.problem(self.configs[idx[k]][0], f"collision: {', '.join(pairs)}")
 
     # Joint paths ------------------------------------------------------------------------
 

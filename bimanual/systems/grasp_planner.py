@@ -14,7 +14,10 @@ run back to back from t = 0 in plan order; segment k lasts
   ``max_tcp_speed_m_s`` and ``max_tcp_rate_rad_s`` and its joints within
   ``max_joint_speed_scale`` of their velocity limits (found from the paths themselves:
   :func:`bimanual.systems.promp_source.MakeProMPTrajectorySource`; at most
-  ``max_motion_s``), then ``settle_s`` at rest at the segment's configuration;
+  ``max_motion_s``), then ``settle_s`` at rest at the segment's configuration. A segment
+  with a joint ``path`` (:mod:`bimanual.core.plan`) moves for exactly the path's duration
+  (:func:`path_duration_s`: its timing is the plan's, not shortened to the estimate nor
+  stretched to ``min_motion_s`` or the limits), then rests ``settle_s``;
 - ``release``: ``load_transfer_s`` during which the weld still holds and the hold
   wrenches move the board's weight onto the arm that keeps it, then the weld switches
   off and the fingers open for ``max(duration_s, gripper_s)``;
@@ -193,6 +196,15 @@ class SegmentTiming:
         return self.end_s - self.start_s
 
 
+def path_duration_s(seg: Segment) -> float | None:
+    """The duration [s] of a segment's joint path, its last time minus its first (None:
+    the segment has none)."""
+    if seg.path is None:
+        return None
+    t = np.asarray(seg.path["t"], dtype=float)
+    return float(t[-1] - t[0])
+
+
 def _changed_arm(prev: Configuration, seg: Segment, k: int) -> str | None:
     """The arm whose grasp a release or grasp segment changes (checked), else None."""
     changed = [a for a in ARMS if prev.grasp_ids()[ARMS.index(a)] != seg.grasp_ids()[ARMS.index(a)]]
@@ -293,6 +305,9 @@ class PlanTimeline:
                     operations.append(h)
                     t += d
                 windows.extend(op_windows)
+            elif seg.kind in ("carry", "reach") and seg.path is not None:
+                motion = path_duration_s(seg)  # the plan's own timing, as it is
+                t += motion + options.settle_s
             elif seg.kind in ("carry", "reach"):
                 motion = max(float(seg.duration_s), options.min_motion_s, motion_s.get(k, 0.0))
                 t += motion + options.settle_s

@@ -34,13 +34,29 @@ Paths (computed once, on construction, for every segment and arm)
   hand's collision spheres clear the board and the static boxes, and the arm the board,
   by ``board_clearance_m`` (:func:`reach_detour`): a hand going to another edge passes
   over or under the board instead of through it.
+- a ``carry`` or ``reach`` with a joint ``path`` (:mod:`bimanual.core.plan`, made by
+  the baselines that plan in joint space): each arm the path moves (:func:`path_arms`:
+  a carry's holders, a reach's free arm) follows the forward kinematics of its joints,
+  ``X_WG(t) = X_WBase FK(q(t))``, ``V_WG = J(q) qdot`` in the world frame
+  (:func:`joint_path_samples`), with the floor tube, over the path's own duration (the
+  timeline gives the motion exactly that, :class:`~bimanual.systems.grasp_planner.
+  PlanTimeline`); no lift, detour, retreat, approach or imitation, and none of the
+  warnings below (they are about the task-space paths). The QP controller tracks TCP
+  twists and has no joint-space (posture) reference, so a joint path is tracked in joint
+  space through its forward kinematics: the TCP follows the path's poses, and the joints
+  the path's up to the arm's one-dimensional self-motion, which the QP leaves to its
+  damping and manipulability terms (so the links need not sweep exactly what the
+  planner checked; the QP's own collision rows still apply). In a two-arm carry both
+  holders' paths are the plan's (a constrained planner keeps their TCPs at the grasps),
+  and the cooperative constraint keeps the grasps' relative pose as in any carry.
 - everything else is constant: a holding arm at ``X_WB X_BG`` of the segment's
   configuration, a free arm at the forward kinematics of its joint positions.
 
-Timing (:func:`MakeProMPTrajectorySource`): each carry and reach gets at least the time
-that keeps its TCPs within the timeline's speed limits and its joints, following the
-paths from the plan's joint positions by differential IK (:func:`follow_path`), within
-``max_joint_speed_scale`` of the Panda's velocity limits. Along a carry the hold wrenches
+Timing (:func:`MakeProMPTrajectorySource`): each carry and reach without a joint path
+gets at least the time that keeps its TCPs within the timeline's speed limits and its
+joints, following the paths from the plan's joint positions by differential IK
+(:func:`follow_path`), within ``max_joint_speed_scale`` of the Panda's velocity limits
+(one with a joint path keeps the plan's timing). Along a carry the hold wrenches
 balance the board's weight at its pose on the path (:func:`carry_hold_wrenches`, for the
 GraspPlanner). What the paths cannot do as the plan wants is reported
 (:meth:`ProMPTrajectorySource.warnings`): a carry whose board passes into an obstacle
@@ -549,6 +565,50 @@ def joint_samples(
     return SampledPath(duration_s * tau, X, V, np.repeat(_floor_tube(options)[None], n, axis=0))
 
 
+def joint_path_samples(
+    X_WBase: np.ndarray, t: np.ndarray, q: np.ndarray, options: PathOptions
+) -> SampledPath:
+    """The TCP path (world frame) of an arm along a plan's timed joint path: X = X_WBase
+    FK(q(t)), V = J(q) qdot (rotated into the world), the tube the floor (a joint path has
+    no covariance).
+
+    q(t) is the path's samples linearly interpolated; the stored samples are the path's
+    own (so the pose at each of its times is exactly FK of its joints there) with each
+    interval split evenly so that they are at most ``1 / options.samples_per_s`` apart.
+    qdot is the path's finite-difference velocity at its samples (second order, on the
+    non-uniform grid; one-sided at the ends), linearly interpolated in between.
+
+    Args:
+        X_WBase: the arm's base pose (4, 4).
+        t: the path's times (K,) [s], strictly increasing (shifted to start at 0).
+        q: the arm's joints (K, 7) [rad].
+        options: ``samples_per_s`` and the floor tube.
+    """
+    t = np.asarray(t, dtype=float)
+    t = t - t[0]
+    q = np.asarray(q, dtype=float).reshape(len(t), 7)
+    qdot = np.gradient(q, t, axis=0, edge_order=1)
+    pieces = np.maximum(1, np.ceil(np.diff(t) * options.samples_per_s - 1e-9)).astype(int)
+    ts = np.concatenate(
+        [t[i] + (t[i + 1] - t[i]) * np.arange(n) / n for i, n in enumerate(pieces)] + [t[-1:]]
+    )
+    Q = np.column_stack([np.interp(ts, t, q[:, j]) for j in range(q.shape[1])])
+    Qdot = np.column_stack([np.interp(ts, t, qdot[:, j]) for j in range(q.shape[1])])
+    X_B, J = kinematics.pose_and_jacobian(Q)
+    X = np.asarray(X_WBase, dtype=float) @ X_B
+    V_B = np.einsum("nij,nj->ni", J, Qdot)
+    R = np.asarray(X_WBase, dtype=float)[:3, :3]
+    V = np.hstack([V_B[:, :3] @ R.T, V_B[:, 3:] @ R.T])
+    return SampledPath(ts, X, V, np.repeat(_floor_tube(options)[None], len(ts), axis=0))
+
+
+def path_arms(seg) -> tuple[str, ...]:
+    """The arms a segment's joint path moves: a carry's holders, a reach's free arms."""
+    if seg.kind == "carry":
+        return seg.holding()
+    return tuple(a for a in ARMS if seg.grasp[a] is None)
+
+
 def _reach_middle(
     promp: ProMP,
     X_a: np.ndarray,
@@ -727,12 +787,19 @@ def segment_paths(
 ) -> dict[str, SampledPath]:
     """Both arms' paths over one segment (module docstring), its motion lasting
     ``timing.motion_s``; ``offset`` (3,) [m] is a carry's lift (its z) or a reach's detour
-    (:func:`with_offset`)."""
+    (:func:`with_offset`). A carry or reach with a joint path: the arms it moves
+    (:func:`path_arms`) follow :func:`joint_path_samples` of it (its own timing; no
+    offset), the others stand still."""
     k = timing.index
     seg = plan.segments[k]
     prev = timeline.configuration_before(k)
     here: dict[str, SampledPath] = {}
-    if timing.kind == "carry":
+    if timing.kind in ("carry", "reach") and seg.path is not None:
+        for arm in path_arms(seg):
+            here[arm] = joint_path_samples(
+                plan.X_WBase[arm], seg.path["t"], seg.path[f"q_{arm}"], options
+            )
+    elif timing.kind == "carry":
         X_BG = {a: seg.grasp[a].X_BG for a in seg.holding()}
         lift = 0.0 if offset is None else float(offset[2])
         here.update(carry_samples(promp, prev.X_WB, seg.X_WB, X_BG, timing.motion_s, options, lift))
@@ -1029,6 +1096,9 @@ def MakeProMPTrajectorySource(
     straight retreat and approach take a quarter of the motion, at most ``approach_s``,
     which is raised if needed so that they keep to the speed limit by themselves), so a
     growing bracket and bisection find it, building only that segment's paths.
+
+    A carry or reach with a joint path is left as the plan has it: no lift or detour, its
+    motion the path's duration (:class:`PlanTimeline`), no warnings.
     """
     timeline_options = timeline_options or TimelineOptions()
     options = effective_path_options(options or PathOptions(), timeline_options)
@@ -1043,6 +1113,8 @@ def MakeProMPTrajectorySource(
         if timing.kind not in ("carry", "reach"):
             continue
         k = timing.index
+        if plan.segments[k].path is not None:
+            continue  # the plan's joint path: no lift, detour or imitation, no warnings
         motion = segment_motion(plan, timeline, timing, promp, options, collision_model)
         if motion.offset is not None:
             offsets[k] = motion.offset
@@ -1059,8 +1131,8 @@ def MakeProMPTrajectorySource(
     motion_s: dict[int, float] = {}
     longest = timeline_options.max_motion_s
     for timing in timeline.segments:
-        if timing.kind not in ("carry", "reach"):
-            continue
+        if timing.kind not in ("carry", "reach") or plan.segments[timing.index].path is not None:
+            continue  # a joint path keeps the plan's timing (PlanTimeline)
         k = timing.index
 
         def paths_at(T: float, timing=timing, k=k) -> dict[str, SampledPath]:
@@ -1114,7 +1186,7 @@ def MakeProMPTrajectorySource(
         reach_paths={k: (reach_paths[k], straight_s[k]) for k in reach_paths},
     )
     for timing in timeline.segments:
-        if timing.kind in ("carry", "reach"):
+        if timing.kind in ("carry", "reach") and plan.segments[timing.index].path is None:
             paths = {a: source.path(timing.index, a) for a in ARMS}
             warnings += limit_warnings(plan, timeline, timing, paths)
     source._warnings = warnings
