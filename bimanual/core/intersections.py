@@ -136,7 +136,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bimanual.core import kinematics
-from bimanual.core.collision import WorkcellCollisionModel
+from bimanual.core.collision import WorkcellCollisionModel, box_box_signed_distance
 from bimanual.core.dynamics import gravity_torques
 from bimanual.core.grasps import Grasp, GripperModel
 from bimanual.core.panda import FINGER_TRAVEL, NUM_JOINTS, TAU_MAX
@@ -170,6 +170,10 @@ class IntersectionParams:
         rho: weight of rotation in g = [p; rho v] [m/rad].
         margin: stability margin, every hold needs u <= 1 - margin [-].
         collision_margin: smallest signed distance accepted [m].
+        board_clearance: smallest distance of the board to the static boxes (table,
+            obstacles) accepted [m]: more than ``collision_margin``, so that the carries
+            into and out of an intermediate (which turn the board about its origin, and
+            which the simulation lifts by at most 0.2 m) can clear them.
         cone: largest angle of the TCP-to-COM direction from the vertical of a one-arm
             hold; samples beyond it are turned back onto it [rad].
         seed_tilt: seeds' TCP-to-COM direction within this angle of the vertical [rad].
@@ -195,6 +199,7 @@ class IntersectionParams:
     rho: float = 0.3
     margin: float = 0.05
     collision_margin: float = 0.01
+    board_clearance: float = 0.05
     cone: float = 0.2
     seed_tilt: float = 0.12
     seed_yaw: float = 0.5
@@ -218,6 +223,7 @@ class IntersectionParams:
         positive = ("rho", "sigma", "lam")
         non_negative = (
             "collision_margin",
+            "board_clearance",
             "cone",
             "seed_tilt",
             "seed_yaw",
@@ -521,6 +527,7 @@ class _Evaluator:
         self.params = params
         self._ik: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         self._u1: dict[tuple[str, str], np.ndarray] = {}  # one-arm u per (arm, grasp id)
+        self._near: np.ndarray | None = None  # board too near a static box (-1: unknown)
         self.opening = min(ctx.thickness, OPEN_FINGER_OPENING)
         g_W = np.array([0.0, 0.0, -ctx.g])
         self.g_base = {a: ctx.X_WBase[a][:3, :3].T @ g_W for a in ARMS}
@@ -584,16 +591,37 @@ class _Evaluator:
         return bound
 
     def collides(self, step: HoldStep, idx: np.ndarray) -> np.ndarray:
+        """Whether the step collides at candidates idx, or its board comes closer than
+        ``params.board_clearance`` to a static box."""
+        near = self.board_near(idx)
         holders = step.holding()
         w = [self.ctx.thickness if a in holders else OPEN_FINGER_OPENING for a in ARMS]
-        return self.ctx.collision.in_collision(
-            self.q(step, "left", idx),
-            self.q(step, "right", idx),
-            self.X[idx],
-            held_by=tuple(sorted(set(holders) | set(step.parked))),
-            finger_openings=(w[0], w[1]),
-            margin=self.params.collision_margin,
+        return (
+            self.ctx.collision.in_collision(
+                self.q(step, "left", idx),
+                self.q(step, "right", idx),
+                self.X[idx],
+                held_by=tuple(sorted(set(holders) | set(step.parked))),
+                finger_openings=(w[0], w[1]),
+                margin=self.params.collision_margin,
+            )
+            | near
         )
+
+    def board_near(self, idx: np.ndarray) -> np.ndarray:
+        """Whether the board at candidates idx is closer than ``params.board_clearance``
+        to a static box (exact box-box distances; computed once per candidate)."""
+        if self._near is None:
+            self._near = np.full(self.n, -1, dtype=np.int8)
+        todo = idx[self._near[idx] < 0]
+        if todo.size:
+            d = np.full(todo.size, np.inf)
+            size = self.ctx.collision.board_size
+            for box in self.ctx.collision.boxes:
+                d = np.minimum(d, box_box_signed_distance(self.X[todo], size, box.X_WBox,
+                                                          box.size))  # fmt: skip
+            self._near[todo] = d < self.params.board_clearance
+        return self._near[idx].astype(bool)
 
     def feasible(self, steps: Sequence[HoldStep], alive: np.ndarray) -> np.ndarray:
         """Candidates (bool mask) where every step is feasible, among ``alive``.
@@ -931,6 +959,8 @@ def find_intermediate(
     *,
     seeds: np.ndarray | None = None,
     q_ref: Mapping[str, np.ndarray] | None = None,
+    exclude=(),
+    exclude_radius: tuple[float, float] = (0.08, 0.35),
 ) -> Intersection | None:
     """A board pose where ``holder`` alone holds the board with ``holder_grasp``, near
     the start (module docstring).
@@ -954,6 +984,9 @@ def find_intermediate(
             :func:`balanced_seeds` around the start.
         q_ref: {"left", "right"}: the IK's reference configurations (its tie-breaker,
             :func:`bimanual.core.kinematics.best_ik`); default ``q_start``.
+        exclude: board poses (n, 4, 4) to keep away from (e.g. intermediates whose
+            motions were rejected): a pose within ``exclude_radius`` (position [m],
+            rotation angle [rad]) of one of them is infeasible.
 
     Returns:
         The :class:`Intersection` of least displacement D found, or None when no seed
@@ -979,14 +1012,27 @@ def find_intermediate(
             X = np.concatenate((X0[None], X))
         return X, np.zeros(X.shape[0], dtype=int)
 
+    ex = np.asarray(exclude, dtype=float).reshape(-1, 4, 4)
+
+    def away(X):
+        if not len(ex):
+            return np.ones(X.shape[0], dtype=bool)
+        dp = np.linalg.norm(X[:, None, :3, 3] - ex[None, :, :3, 3], axis=-1)
+        c = 0.5 * (np.einsum("nij,mij->nm", X[:, :3, :3], ex[:, :3, :3]) - 1.0)
+        angle = np.arccos(np.clip(c, -1.0, 1.0))
+        near = (dp < exclude_radius[0]) & (angle < exclude_radius[1])
+        return ~near.any(axis=1)
+
     def score(X, best_rank):
         ev = _Evaluator(ctx, X, q0, qr, params)
-        ok = ev.feasible(steps, np.ones(X.shape[0], dtype=bool))
+        ok = ev.feasible(steps, away(X))
         return np.where(ok, 0, -1)
 
     def project(X, family):
         return project_to_cone(X, holder_grasp.X_BG, params.cone)
 
+    if seeds is not None and len(ex):
+        seeds = seeds[away(seeds)]
     if seeds is not None and seeds.shape[0] == 0:
         return None
     S = _resample(X0, params, gen, seed_poses, score, project)

@@ -528,7 +528,9 @@ class _Transitions:
         self.pb = pb
         self.motions = motions
         self.params = pb.params
-        self.iparams = pb.params.intersections or IntersectionParams()
+        # The random holds keep the baseline's own clearance rule: the board as far from
+        # the static boxes as every other body (our planner's board_clearance is its own).
+        self.iparams = pb.params.intersections or IntersectionParams(board_clearance=0.0)
         self.cache: dict[str, list] = {}
         self.no_hold: set[str] = set()  # searches where the holder alone never held
         self.stats = {"intermediate_searches": 0, "intermediate_poses_drawn": 0}
