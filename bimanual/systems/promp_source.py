@@ -879,14 +879,26 @@ class PathFollowing:
 
 
 def follow_path(
-    X_WBase: np.ndarray, q_start: np.ndarray, path: SampledPath, max_steps: int = 80
+    X_WBase: np.ndarray,
+    q_start: np.ndarray,
+    path: SampledPath,
+    max_steps: int = 80,
+    *,
+    clamp: bool = False,
+    tolerance: tuple[float, float] = (0.01, 0.05),
 ) -> PathFollowing:
     """An arm's TCP following ``path`` from the joint positions q_start: one damped
     least-squares step of differential IK (the QP's damping) toward each next pose from
     the pose reached, over at most ``max_steps`` steps between evenly spaced samples (a
-    local controller without a posture task moves about so). The joint positions are
-    clipped to the limits; where that happens the path cannot be followed from q_start
-    (the arm would need another IK branch)."""
+    local controller without a posture task moves about so).
+
+    Without ``clamp`` the joint positions are clipped to the limits, and the first step
+    where that happens is the limit hit: from q_start the path cannot be followed without
+    a joint stopping at its limit. With ``clamp`` a joint that would pass its limit stops
+    there and the step is solved again with the other joints (as the QP's velocity damper
+    does; the arm is redundant, so it may still follow), and the limit hit is the first
+    step after which the TCP is farther than ``tolerance`` (position [m], rotation [rad])
+    from the path's pose, naming the joint stopped then (or the one nearest its limit)."""
     idx = np.unique(np.linspace(0, len(path.t) - 1, min(len(path.t), max_steps + 1)).round())
     idx = idx.astype(int)
     t = path.t[idx]
@@ -903,8 +915,30 @@ def follow_path(
         e = np.r_[_rotvec(X_B[i + 1, :3, :3] @ X[:3, :3].T), X_B[i + 1, :3, 3] - X[:3, 3]]
         q_free = q + J.T @ np.linalg.solve(J @ J.T + damping, e)
         q_next = np.clip(q_free, panda.Q_MIN, panda.Q_MAX)
-        if hit is None and np.any(q_next != q_free):
-            hit = (float(t[i]), int(np.argmax(np.abs(q_next - q_free))))
+        stopped = q_next != q_free
+        if clamp and stopped.any():
+            for _ in range(3):  # re-solve with the stopped joints at their limits
+                free = ~stopped
+                Jf = J[:, free]
+                e_f = e - J[:, stopped] @ (q_next[stopped] - q[stopped])
+                q_free = q_next.copy()
+                q_free[free] = q[free] + Jf.T @ np.linalg.solve(Jf @ Jf.T + damping, e_f)
+                q_next = np.clip(q_free, panda.Q_MIN, panda.Q_MAX)
+                more = (q_next != q_free) & ~stopped
+                if not more.any():
+                    break
+                stopped |= more
+        if hit is None:
+            if not clamp and stopped.any():
+                hit = (float(t[i]), int(np.argmax(np.abs(q_next - q_free))))
+            elif clamp:
+                X_n = kinematics.forward_kinematics(q_next)
+                err_p = np.linalg.norm(X_B[i + 1, :3, 3] - X_n[:3, 3])
+                err_r = rotation_angle(X_B[i + 1, :3, :3] @ X_n[:3, :3].T)
+                if err_p > tolerance[0] or err_r > tolerance[1]:
+                    margin = np.minimum(q_next - panda.Q_MIN, panda.Q_MAX - q_next)
+                    j = int(np.argmax(stopped)) if stopped.any() else int(np.argmin(margin))
+                    hit = (float(t[i]), j)
         out[i] = (q_next - q) / dt
         q = q_next
         qs[i + 1] = q
@@ -1129,50 +1163,14 @@ def MakeProMPTrajectorySource(
         return options
 
     motion_s: dict[int, float] = {}
-    longest = timeline_options.max_motion_s
     for timing in timeline.segments:
         if timing.kind not in ("carry", "reach") or plan.segments[timing.index].path is not None:
             continue  # a joint path keeps the plan's timing (PlanTimeline)
         k = timing.index
-
-        def paths_at(T: float, timing=timing, k=k) -> dict[str, SampledPath]:
-            at = dataclasses.replace(timing, motion_s=T)
-            return segment_paths(plan, timeline, at, promp, options_of(k), offsets.get(k))
-
-        def ratio(T: float, paths_at=paths_at) -> float:
-            return speed_ratio(paths_at(T), timeline_options)
-
-        # The TCP speed limits.
-        T = lo = timing.motion_s
-        r = ratio(lo)
-        if r > 1.0 and timing.kind == "carry":  # timed by phase: speeds exactly ~ 1 / time
-            T = lo * r * (1.0 + 1e-6)
-        elif r > 1.0:
-            hi = lo * r * (1.0 + tolerance)
-            while ratio(hi) > 1.0 and hi < longest:
-                lo, hi = hi, 1.5 * hi
-            while hi > lo * (1.0 + tolerance) and hi < longest:
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if ratio(mid) > 1.0 else (lo, mid)
-            T = hi
-        # The joint speeds (about ~ 1 / time: a few rescalings).
-        start = timeline.configuration_before(k)
-        moving = plan.segments[k].holding() if timing.kind == "carry" else (timing.arm,)
-        for _ in range(2 if timing.kind == "reach" else 1):
-            if T >= longest:
-                break
-            paths = {a: p for a, p in paths_at(T).items() if a in moving}
-            rj = joint_speed_ratio(paths, start.q, plan.X_WBase, timeline_options)
-            if rj <= 1.0:
-                break
-            T *= rj * (1.0 + tolerance)
-        if T >= longest:
-            T = longest
-            warnings.append(
-                f"segment {k} ({timing.kind}): its motion would need more than "
-                f"{longest:.0f} s to keep within the TCP and joint speed limits; it gets "
-                f"{longest:.0f} s"
-            )
+        T, warning = motion_time(plan, timeline, timing, promp, options_of(k), offsets.get(k),
+                                 timeline_options, tolerance)  # fmt: skip
+        if warning:
+            warnings.append(warning)
         if T > timing.motion_s:
             motion_s[k] = T
     if motion_s:
@@ -1300,7 +1298,7 @@ def limit_warnings(
     out = []
     for arm in moving_arms(plan, timing):
         path = paths[arm]
-        hit = follow_path(plan.X_WBase[arm], start.q[arm], path).limit_hit
+        hit = follow_path(plan.X_WBase[arm], start.q[arm], path, clamp=True).limit_hit
         if hit is not None:
             out.append(
                 f"segment {timing.index} ({timing.kind}): following its path from the "
@@ -1310,6 +1308,64 @@ def limit_warnings(
                 "plan's next configuration is on another IK branch, or out of reach)"
             )
     return out
+
+
+def motion_time(
+    plan: Plan,
+    timeline: PlanTimeline,
+    timing: SegmentTiming,
+    promp: ProMP,
+    options: PathOptions,
+    offset: np.ndarray | None,
+    timeline_options: TimelineOptions,
+    tolerance: float = 0.02,
+) -> tuple[float, str | None]:
+    """The motion time [s] of a carry or reach (:func:`MakeProMPTrajectorySource`: the
+    shortest, to ``tolerance``, that keeps its paths within the TCP speed limits and its
+    joints within the joint speed limits; at most ``max_motion_s``), and a warning when
+    even that is too fast (else None). ``options``: the segment's path options (its reach
+    mode and straight time)."""
+    longest = timeline_options.max_motion_s
+    k = timing.index
+
+    def paths_at(T: float) -> dict[str, SampledPath]:
+        at = dataclasses.replace(timing, motion_s=T)
+        return segment_paths(plan, timeline, at, promp, options, offset)
+
+    def ratio(T: float) -> float:
+        return speed_ratio(paths_at(T), timeline_options)
+
+    # The TCP speed limits.
+    T = lo = timing.motion_s
+    r = ratio(lo)
+    if r > 1.0 and timing.kind == "carry":  # timed by phase: speeds exactly ~ 1 / time
+        T = lo * r * (1.0 + 1e-6)
+    elif r > 1.0:
+        hi = lo * r * (1.0 + tolerance)
+        while ratio(hi) > 1.0 and hi < longest:
+            lo, hi = hi, 1.5 * hi
+        while hi > lo * (1.0 + tolerance) and hi < longest:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ratio(mid) > 1.0 else (lo, mid)
+        T = hi
+    # The joint speeds (about ~ 1 / time: a few rescalings).
+    start = timeline.configuration_before(k)
+    moving = moving_arms(plan, timing)
+    for _ in range(2 if timing.kind == "reach" else 1):
+        if T >= longest:
+            break
+        paths = {a: p for a, p in paths_at(T).items() if a in moving}
+        rj = joint_speed_ratio(paths, start.q, plan.X_WBase, timeline_options)
+        if rj <= 1.0:
+            break
+        T *= rj * (1.0 + tolerance)
+    if T >= longest:
+        return longest, (
+            f"segment {k} ({timing.kind}): its motion would need more than "
+            f"{longest:.0f} s to keep within the TCP and joint speed limits; it gets "
+            f"{longest:.0f} s"
+        )
+    return T, None
 
 
 def _straight_motion_s(
