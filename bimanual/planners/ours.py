@@ -125,6 +125,7 @@ from bimanual.core.plan import (
 from bimanual.core.stability import check_stability
 from bimanual.core.tasks import Task
 from bimanual.planners import NoPlanError, PlannerError
+from bimanual.planners.motion import MotionCheckParams, MotionInfeasible
 
 PARK = Q_READY  # where a free arm waits [rad]
 Q_REF = {"left": PARK, "right": PARK}  # the IK's tie-breaking reference of intermediates
@@ -153,6 +154,12 @@ class PlannerParams:
         reach_speed_m_s: nominal TCP speed of a reach.
         min_motion_s: shortest motion [s].
         gripper_s: time to open or close the fingers [s].
+        motion_check: play each transition's motions forward as the simulation makes
+            them (:func:`bimanual.planners.motion.rollout`) and exclude the moves they
+            rule out; the plan's joint positions are then the ones the arms arrive with.
+        motion: the motion check's parameters.
+        intermediate_attempts: intermediates tried per regrasp when the motion check
+            rejects them (each next one searched away from those rejected).
     """
 
     candidates: CandidateParams = field(default_factory=CandidateParams)
@@ -167,6 +174,9 @@ class PlannerParams:
     reach_speed_m_s: float = 0.15
     min_motion_s: float = 1.5
     gripper_s: float = 0.5
+    motion_check: bool = False
+    motion: MotionCheckParams = field(default_factory=MotionCheckParams)
+    intermediate_attempts: int = 4
 
     def __post_init__(self):
         if self.max_replans < 0 or self.table_seeds < 1 or self.table_yaws < 1:
@@ -346,18 +356,21 @@ class _Oracle:
         ids = ",".join("-" if g is None else g.id for g in grasps)
         return f"{kind}|{np.round(X_WB, 9).tobytes().hex()}|{ids}"
 
-    def single(self, X_WB, holder, g_holder: Grasp, before, after, q):
-        """The intermediate of one regrasp from the board pose X_WB (None if none)."""
+    def single(self, X_WB, holder, g_holder: Grasp, before, after, q, exclude=()):
+        """The intermediate of one regrasp from the board pose X_WB (None if none), away
+        from the board poses ``exclude`` (intermediates rejected before)."""
         from bimanual.core.intersections import find_intermediate
 
         key = self._key(f"single:{holder}", X_WB, g_holder, before, after)
+        if len(exclude):
+            key += "|" + np.round(np.asarray(exclude), 9).tobytes().hex()
         if key not in self.cache:
             index = {g.id: i for i, g in enumerate(self.grasps)}
             table = self.table(holder, index[g_holder.id])
             seeds = table.seeds(before, after, PARK)
             self.cache[key] = find_intermediate(
                 self.ctx, X_WB, holder, g_holder, before, after, q, self.params,
-                self._rng(key), seeds=seeds, q_ref=Q_REF,
+                self._rng(key), seeds=seeds, q_ref=Q_REF, exclude=exclude,
             )  # fmt: skip
         return self.cache[key]
 
@@ -473,6 +486,8 @@ class _Layers:
         self._arg: list[np.ndarray | None] = [None] * M
         self._seen = 0  # oracle decisions already applied
         self.solves = 0
+        self._banned: dict[int, set[tuple[int, int]]] = {}
+        self._pending: set[int] = set()  # columns with new bans
 
     def _status(self, h: int, S: np.ndarray, e) -> np.ndarray:
         """Statuses of column h's entries e (feasible for no regrasp)."""
@@ -530,7 +545,21 @@ class _Layers:
             )
             self._cost[h][rows] = self.C[h][rows] + pen[self.iu[h][rows]][:, self.iv[h]]
             changed.add(h)
+        changed |= self._pending
+        self._pending = set()
+        for h in changed:
+            self._apply_bans(h)
         return changed
+
+    def ban(self, h: int, i: int, j: int) -> None:
+        """Excludes the move from row i of column h's predecessor to node j of column h
+        (a move the motion check ruled out), whatever the oracle says of its grasps."""
+        self._banned.setdefault(h, set()).add((int(i), int(j)))
+        self._pending.add(h)
+
+    def _apply_bans(self, h: int) -> None:
+        for i, j in self._banned.get(h, ()):
+            self._cost[h][i, j] = np.inf
 
     def cost(self, h: int, oracle: _Oracle) -> np.ndarray:
         """Column h's node-level costs (class docstring)."""
@@ -716,20 +745,42 @@ class TransitionFailed(Exception):
     pass
 
 
-def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after) -> None:
+def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after, check=None,
+                 attempts: int = 1) -> None:  # fmt: skip
     """One arm changes its grasp from ``before`` to ``after`` while ``holder`` holds alone
-    at an intermediate (appends carry, release, reach, grasp)."""
+    at an intermediate (appends carry, release, reach, grasp). With a motion ``check``
+    (``check(builder, first)``, raising MotionInfeasible), an intermediate whose motions
+    it rejects is dropped and the search repeated away from it, up to ``attempts``
+    intermediates; the last rejection is raised."""
     other = _other(holder)
     cur = builder.current
-    inter = oracle.single(cur.X_WB, holder, g_holder, before, after, dict(cur.q))
-    if inter is None:
-        raise TransitionFailed(f"no one-arm hold of the {holder} arm with {g_holder.id}")
-    configs = inter.configurations
-    builder.move_to(_from_hold(configs[0]), intermediate=True)
-    if before is not None:
-        builder.release(other, intermediate=True)
-    q_other = configs[-1].q[other] if after is not None else PARK
-    builder.reach_and_grasp(other, _arm_grasp(after), q_other, intermediate=True)
+    mark = len(builder.segments)
+    rejected: list[np.ndarray] = []
+    last: MotionInfeasible | None = None
+    for _ in range(max(1, attempts)):
+        inter = oracle.single(cur.X_WB, holder, g_holder, before, after, dict(cur.q),
+                              exclude=rejected)  # fmt: skip
+        if inter is None:
+            if last is not None:
+                raise last
+            raise TransitionFailed(f"no one-arm hold of the {holder} arm with {g_holder.id}")
+        configs = inter.configurations
+        builder.move_to(_from_hold(configs[0]), intermediate=True)
+        if before is not None:
+            builder.release(other, intermediate=True)
+        q_other = configs[-1].q[other] if after is not None else PARK
+        builder.reach_and_grasp(other, _arm_grasp(after), q_other, intermediate=True)
+        if check is None:
+            return
+        try:
+            check(builder, mark)
+            return
+        except MotionInfeasible as e:
+            last = e
+            del builder.segments[mark:]
+            builder.current = cur
+            rejected.append(np.asarray(inter.X_WB, dtype=float))
+    raise last
 
 
 def _from_hold(hc) -> Configuration:
@@ -738,8 +789,10 @@ def _from_hold(hc) -> Configuration:
 
 
 def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str, int],
-                params: PlannerParams) -> None:  # fmt: skip
-    """Appends the segments from the current configuration to ``target`` (module doc)."""
+                params: PlannerParams, check=None) -> None:  # fmt: skip
+    """Appends the segments from the current configuration to ``target`` (module doc);
+    ``check``: the motion check of :func:`_single_step`."""
+    attempts = params.intermediate_attempts
     cur = builder.current
 
     def gi(config, arm) -> int:
@@ -755,7 +808,8 @@ def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str
         if before[holder] < 0:
             raise TransitionFailed("the arm that keeps its grasp does not hold the board")
         _single_step(builder, oracle, holder, oracle.grasp(before[holder]),
-                     oracle.grasp(before[arm]), oracle.grasp(after[arm]))  # fmt: skip
+                     oracle.grasp(before[arm]), oracle.grasp(after[arm]), check,
+                     attempts)  # fmt: skip
     elif len(changed) == 2:
         b = tuple(oracle.grasp(before[a]) for a in ARMS)
         t = tuple(oracle.grasp(after[a]) for a in ARMS)
@@ -771,9 +825,11 @@ def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str
             raise TransitionFailed("no order of the two regrasps has one-arm holds")
         holder = _other(first)
         _single_step(builder, oracle, holder, oracle.grasp(before[holder]),
-                     oracle.grasp(before[first]), oracle.grasp(after[first]))  # fmt: skip
+                     oracle.grasp(before[first]), oracle.grasp(after[first]), check,
+                     attempts)  # fmt: skip
         _single_step(builder, oracle, first, oracle.grasp(after[first]),
-                     oracle.grasp(before[holder]), oracle.grasp(after[holder]))  # fmt: skip
+                     oracle.grasp(before[holder]), oracle.grasp(after[holder]), check,
+                     attempts)  # fmt: skip
     builder.move_to(target)
 
 
@@ -877,6 +933,20 @@ def plan_task(
     layers = _Layers(cs, cs.stable)
     t_search = time.perf_counter() - t
     t_inter = 0.0
+    motion_rejections: list[str] = []
+    check = None
+    if params.motion_check:
+        from bimanual.planners.motion import MotionController, rollout
+
+        controller = MotionController(workcell.collision, params.motion)
+
+        def check(builder: _Builder, first: int) -> None:
+            partial = Plan(task, workcell.X_WBase, *workcell.gripper.wrench_box(),
+                           workcell.tau_max, initial, builder.segments)  # fmt: skip
+            rollout(partial, first, workcell.collision, lambda c: certify(c, workcell),
+                    params.motion, controller=controller)  # fmt: skip
+            builder.current = builder.segments[-1]
+
     while True:
         t = time.perf_counter()
         try:
@@ -901,18 +971,25 @@ def plan_task(
             # The path's certificates: the LP's optimum where a bound decided stability.
             refine_stability(cs, workcell, ops, np.arange(len(ops)), np.array(nodes))
             builder = _Builder(initial, workcell, params)
-            failed = _build(builder, oracle, cs, ops, nodes, index, params)
+            failed = _build(builder, oracle, cs, ops, nodes, index, params, check)
             t_inter += time.perf_counter() - t
             if failed is None:
                 break
-            # The oracle accepted a transition whose search then failed (not expected:
-            # the search starts from the oracle's feasible poses). Exclude it.
-            _exclude(oracle, layers, failed[0], pos)
+            if failed[2]:
+                # The motion check rejected the move into column h: exclude that move.
+                h = failed[0]
+                layers.ban(h, pos[h - 1] if h else 0, pos[h])
+                motion_rejections.append(f"{ops[h].id}: {failed[1]}")
+            else:
+                # The oracle accepted a transition whose search then failed (not
+                # expected: the search starts from the oracle's feasible poses).
+                _exclude(oracle, layers, failed[0], pos)
         if layers.solves > params.max_replans:
             h = infeasible[0] if infeasible else failed[0]
+            why = f" (last: {failed[1]})" if failed is not None else ""
             raise NoPlanError(
                 f"operation {ops[h].id!r}: no transition to a stable configuration found "
-                f"within {params.max_replans} searches",
+                f"within {params.max_replans} searches{why}",
                 ops[h].id,
             )
     planning_time = time.perf_counter() - t0
@@ -954,6 +1031,7 @@ def plan_task(
         "graph_edges": sum(int(C.size) for C in layers.C),
         "candidates": cs.counts,
         "replans": layers.solves - 1,
+        "motion_rejections": motion_rejections,
         "oracle_tables": len(oracle.tables),
         "regrasps_decided": oracle.checked(),
         "pruned": pruned,
@@ -976,18 +1054,41 @@ def _exclude(oracle: _Oracle, layers: _Layers, h: int, pos: list[int]) -> None:
         oracle.changes += [(0, gl, gr), (1, gr, gl)]
 
 
-def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, index, params):
-    """Appends the path's segments to ``builder``; (column, reason) of a transition that
-    fails, or None."""
+def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, index, params,
+           check=None):  # fmt: skip
+    """Appends the path's segments to ``builder``; (column, reason, whether the motion
+    check failed) of a transition that fails, or None. ``check(builder, first)`` plays
+    the segments from ``first`` forward (:func:`bimanual.planners.motion.rollout`)."""
     for m, n in enumerate(nodes):
         target = candidate_configuration(cs, n)
         cur_n = nodes[m - 1] if m else 0
         if m == 0 or n != cur_n:
+            first = len(builder.segments)
             try:
-                _transition(builder, oracle, target, index, params)
+                _transition(builder, oracle, target, index, params, check)
+                if check is not None and len(builder.segments) > first:
+                    check(builder, first)
             except TransitionFailed as e:
-                return m, str(e)
-        cert = candidate_certificate(cs, m, n, ops[m].id)
+                return m, str(e), False
+            except MotionInfeasible as e:
+                return m, e.reason, True
+        q = builder.current.q if check is not None else target.q
+        moved = any(not np.allclose(q[a], target.q[a], atol=1e-12) for a in ARMS)
+        if moved:  # the joint positions the arms arrive with
+            target = Configuration(target.X_WB, dict(target.grasp),
+                                   {a: np.asarray(q[a], float).copy() for a in ARMS})  # fmt: skip
+            cert = certify(target, builder.workcell, ops[m])
+            if not cert.u <= 1.0:
+                return (
+                    m,
+                    (
+                        f"operation {ops[m].id!r}: at the joint positions the arms arrive with, "
+                        f"the hold does not resist it (u = {cert.u:.3f})"
+                    ),
+                    True,
+                )
+        else:
+            cert = candidate_certificate(cs, m, n, ops[m].id)
         last = builder.segments[-1] if builder.segments else None
         if last is not None and last.kind == "operate" and n == cur_n:
             last.operations.append(ops[m].id)
