@@ -310,6 +310,22 @@ def _default_controller(collision_model, options: SimulationOptions, lead_s2=Non
     )
 
 
+def ControllerCollisionModel(
+    collision_model: WorkcellCollisionModel, options: SimulationOptions
+) -> WorkcellCollisionModel:
+    """The QP controller's collision model: the workcell's, its board's edges sampled every
+    ``options.board_edge_spacing_m``."""
+    return WorkcellCollisionModel(
+        collision_model.board_size,
+        collision_model.boxes,
+        collision_model.X_WBase["left"],
+        collision_model.X_WBase["right"],
+        self_collision=collision_model.self_collision,
+        board_edge_spacing=options.board_edge_spacing_m,
+        arm_names=collision_model.arm_names,
+    )
+
+
 def MakeSimulationDiagram(
     plan: Plan,
     scenario: Scenario | None = None,
@@ -352,15 +368,7 @@ def MakeSimulationDiagram(
         "grasp_planner", GraspPlanner(plan, timeline, carry_wrenches=source.CarryWrenches())
     )
     source = builder.AddNamedSystem("promp_source", source)
-    controller_model = WorkcellCollisionModel(
-        collision_model.board_size,
-        collision_model.boxes,
-        collision_model.X_WBase["left"],
-        collision_model.X_WBase["right"],
-        self_collision=collision_model.self_collision,
-        board_edge_spacing=options.board_edge_spacing_m,
-        arm_names=collision_model.arm_names,
-    )
+    controller_model = ControllerCollisionModel(collision_model, options)
     if make_controller is None:
         # The station's arm controllers are inverse dynamics, tau = M(q) (kp e + kd de/dt)
         # + C + g, with no reference acceleration: a position lead of a / kp makes them

@@ -135,11 +135,11 @@ def test_find_intermediate_keeps_away_from_excluded_poses():
     first = find_intermediate(ctx, X0, "left", gl, gr, None, q, params, 0)
     assert first is not None
     second = find_intermediate(ctx, X0, "left", gl, gr, None, q, params, 0, exclude=[first.X_WB])
-    if second is not None:
-        dp = np.linalg.norm(second.X_WB[:3, 3] - first.X_WB[:3, 3])
-        R = first.X_WB[:3, :3].T @ second.X_WB[:3, :3]
-        angle = np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
-        assert dp >= 0.08 or angle >= 0.35
+    assert second is not None
+    dp = np.linalg.norm(second.X_WB[:3, 3] - first.X_WB[:3, 3])
+    R = first.X_WB[:3, :3].T @ second.X_WB[:3, :3]
+    angle = np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
+    assert dp >= 0.08 or angle >= 0.35
 
 
 def test_intermediates_keep_the_board_clearance():

@@ -58,13 +58,13 @@ def test_a_light_drill_the_initial_hold_resists_needs_no_regrasp(pmap):
 
 
 def _candidates(task, params, pmap):
-    from bimanual.planners.ours import _grasp_obj
+    from bimanual.core.candidates import grasp_of
 
     workcell, scenario = make_workcell(task)
     init = initial_configuration(task, scenario, workcell)
     cs = generate_candidates(
         workcell, list(task.operations),
-        (init.X_WB, _grasp_obj(init, "left"), _grasp_obj(init, "right"),
+        (init.X_WB, grasp_of(init.grasp["left"]), grasp_of(init.grasp["right"]),
          init.q["left"], init.q["right"]),
         params, pmap, np.random.default_rng([0, 1]),
     )  # fmt: skip

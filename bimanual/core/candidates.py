@@ -630,6 +630,15 @@ def _two_arm_bounds(cs, workcell, wrench, m_idx, n_idx, limit, iterations):
 # Plan configurations of candidates ------------------------------------------------------
 
 
+def grasp_of(g: ArmGrasp | None) -> Grasp | None:
+    """The edge :class:`~bimanual.core.grasps.Grasp` of a plan's grasp (its id names the
+    edge, the position along it and the flip), or None."""
+    if g is None:
+        return None
+    edge, s, flip = g.id.split("/")
+    return Grasp(g.id, g.X_BG, edge, float(s), flip)
+
+
 def candidate_configuration(cs: CandidateSet, n: int) -> Configuration:
     """Candidate n as a plan :class:`~bimanual.core.plan.Configuration` (no certificate)."""
     grasp = {}

@@ -1662,22 +1662,25 @@ class WorkcellCollisionModel:
 
     def _group_labels(self, cand: _TickCandidates) -> list[str]:
         """Label of each group of the candidates (see distance_constraints)."""
-        nb = len(self.boxes)
         names = [box.name for box in self.boxes] + ["board"]
         bp, box, segs = cand.group_info
         out = []
         for a, b in self._bp_att.take(bp, axis=0):  # sphere pairs: their body pairs
             out.append(f"{self._label(a)}|{self._label(b)}")
         for k, seg in zip(box.tolist(), segs.tolist(), strict=True):  # box k, segment seg
-            what = self._pb_seg_names[seg]
-            if seg < 2 * NUM_BODIES:
-                out.append(f"{what}|{names[k]}")
-            elif k < nb:  # a board sample vs a static box
-                out.append(f"board|{names[k]}#{what}")
-            else:  # a static box's corner vs the board
-                owner = (seg - 2 * NUM_BODIES - len(self._board_feature_names)) // 8
-                out.append(f"board|{names[owner]}#{what}")
+            out.append(self._box_row_label(k, seg, names))
         return out
+
+    def _box_row_label(self, k: int, seg: int, names: list[str]) -> str:
+        """The label of a row against box k (index into ``names``: the static boxes, then
+        the board) of segment seg (an arm body, a board sample, or a box corner)."""
+        what = self._pb_seg_names[seg]
+        if seg < 2 * NUM_BODIES:
+            return f"{what}|{names[k]}"
+        if k < len(self.boxes):  # a board sample vs a static box
+            return f"board|{names[k]}#{what}"
+        owner = (seg - 2 * NUM_BODIES - len(self._board_feature_names)) // 8  # a box corner
+        return f"board|{names[owner]}#{what}"
 
     def _tick_assemble(self, X, P, X_WB, held, cand, influence, num_constraints, return_labels):
         """Rows from the candidates with their Jacobians (and labels), padded to
@@ -1794,17 +1797,7 @@ class WorkcellCollisionModel:
 
         def labels():
             names = [box.name for box in self.boxes] + ["board"]
-            out = []
-            for kk, gg in zip(k, g, strict=True):
-                what = self._pb_seg_names[gg]
-                if gg < 2 * NUM_BODIES:
-                    out.append(f"{what}|{names[kk]}")
-                elif kk < nb:  # a board sample vs a static box
-                    out.append(f"board|{names[kk]}#{what}")
-                else:  # a static box's corner vs the board
-                    box = (gg - 2 * NUM_BODIES - len(self._board_feature_names)) // 8
-                    out.append(f"board|{names[box]}#{what}")
-            return out
+            return [self._box_row_label(kk, gg, names) for kk, gg in zip(k, g, strict=True)]
 
         return _take2(mins, k, g), np.stack((pts.take(s, axis=1).T, pB, nrm)), att, labels
 

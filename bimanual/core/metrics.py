@@ -126,7 +126,7 @@ def box_utilisation(w: np.ndarray, w_min: np.ndarray, w_max: np.ndarray) -> np.n
     return np.max(np.maximum(w / np.asarray(w_max), w / np.asarray(w_min)), axis=1)
 
 
-def _rotation_from_quat(quat: np.ndarray) -> np.ndarray:
+def rotation_from_quat(quat: np.ndarray) -> np.ndarray:
     """(T, 4) wxyz (normalised here) -> (T, 3, 3)."""
     q = quat / np.linalg.norm(quat, axis=1, keepdims=True)
     w, x, y, z = q.T
@@ -147,7 +147,7 @@ def board_deviation(board_state: np.ndarray, X_WB_planned: np.ndarray) -> tuple:
         board_state: (T, 13) [quat wxyz, p_WB, ...].
         X_WB_planned: (T, 4, 4).
     """
-    R = _rotation_from_quat(board_state[:, :4])
+    R = rotation_from_quat(board_state[:, :4])
     dp = np.linalg.norm(board_state[:, 4:7] - X_WB_planned[:, :3, 3], axis=1)
     cos = (np.einsum("tij,tij->t", X_WB_planned[:, :3, :3], R) - 1.0) / 2.0
     return dp, np.arccos(np.clip(cos, -1.0, 1.0))

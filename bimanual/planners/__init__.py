@@ -11,6 +11,8 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 
+import numpy as np
+
 from bimanual.errors import BimanualError
 
 # name -> "module:function"
@@ -39,6 +41,21 @@ class NoPlanError(PlannerError):
         super().__init__(message)
         self.operation = operation
         self.best_u = best_u
+
+
+def raise_if_unresisted(cs, operations) -> None:
+    """Raises :class:`NoPlanError` naming the first operation that no candidate of ``cs``
+    (:class:`bimanual.core.candidates.CandidateSet`) resists, with its best utilisation."""
+    for m, op in enumerate(operations):
+        if not cs.stable[m].any():
+            finite = cs.u[m][np.isfinite(cs.u[m])]
+            best = float(finite.min()) if len(finite) else float("inf")
+            raise NoPlanError(
+                f"operation {op.id!r}: no configuration resists it "
+                f"(best utilisation {best:.3f}, stable needs <= 1)",
+                op.id,
+                best,
+            )
 
 
 def planner_names() -> tuple[str, ...]:

@@ -86,9 +86,9 @@ from bimanual.core.candidates import (
     Workcell,
     candidate_certificate,
     candidate_configuration,
+    grasp_of,
 )
 from bimanual.core.graph import NoPathError, greedy_path, shortest_path
-from bimanual.core.grasps import Grasp
 from bimanual.core.panda import Q_READY
 from bimanual.core.plan import ARMS, ArmGrasp, Certificate, Configuration, Plan, Segment
 from bimanual.core.rrt import (
@@ -101,7 +101,7 @@ from bimanual.core.rrt import (
     time_parameterize,
 )
 from bimanual.core.tasks import Task
-from bimanual.planners import NoPlanError, PlannerError
+from bimanual.planners import NoPlanError, PlannerError, raise_if_unresisted
 
 PARK = Q_READY  # where a free arm waits [rad]
 OPEN_FINGER_OPENING = 0.08  # fully open fingers [m]
@@ -219,13 +219,6 @@ class Problem:
         return list(self.task.operations)
 
 
-def _grasp_obj(g: ArmGrasp | None) -> Grasp | None:
-    if g is None:
-        return None
-    edge, s, flip = g.id.split("/")
-    return Grasp(g.id, g.X_BG, edge, float(s), flip)
-
-
 def prepare(task: Task, scenario, params: BaselineParams, seed: int) -> Problem:
     """Workcell, initial configuration and candidates; raises NoPlanError naming an
     operation that no candidate resists."""
@@ -245,22 +238,13 @@ def prepare(task: Task, scenario, params: BaselineParams, seed: int) -> Problem:
     cs = generate_candidates(
         workcell,
         ops,
-        (initial.X_WB, _grasp_obj(initial.grasp["left"]), _grasp_obj(initial.grasp["right"]),
+        (initial.X_WB, grasp_of(initial.grasp["left"]), grasp_of(initial.grasp["right"]),
          initial.q["left"], initial.q["right"]),
         params.candidates,
         None,
         np.random.default_rng([int(seed), 1]),
     )  # fmt: skip
-    for m, op in enumerate(ops):
-        if not cs.stable[m].any():
-            finite = cs.u[m][np.isfinite(cs.u[m])]
-            best = float(finite.min()) if len(finite) else float("inf")
-            raise NoPlanError(
-                f"operation {op.id!r}: no configuration resists it "
-                f"(best utilisation {best:.3f}, stable needs <= 1)",
-                op.id,
-                best,
-            )
+    raise_if_unresisted(cs, ops)
     ctx = HoldContext.from_scenario(scenario, task.board, collision=workcell.collision)
     return Problem(task, scenario, workcell, ctx, initial, cs, params, int(seed), t0,
                    time.perf_counter() - t0)  # fmt: skip
@@ -585,7 +569,7 @@ class _Transitions:
         self.stats["intermediate_searches"] += 1
         rng = np.random.default_rng([self.pb.seed, 3, zlib.crc32(key.encode())])
         ctx, ip = self.pb.ctx, self.iparams
-        gh, gb, ga = _grasp_obj(g_h), _grasp_obj(before), _grasp_obj(after)
+        gh, gb, ga = grasp_of(g_h), grasp_of(before), grasp_of(after)
         steps = transition_steps(holder, gh, gb, ga)
         poses = []
         alone_somewhere = False

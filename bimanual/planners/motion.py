@@ -44,9 +44,9 @@ import numpy as np
 
 from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
+from bimanual.core.metrics import rotation_from_quat
 from bimanual.core.plan import ARMS, Certificate, Configuration, Plan
-
-ARM_FINGER_OPEN_M = 0.08  # fully open fingers [m] (the simulation's OPEN_OPENING_M)
+from bimanual.systems.grasp_planner import OPEN_OPENING_M
 
 
 class MotionInfeasible(Exception):
@@ -84,6 +84,14 @@ class MotionCheckParams:
     max_failed_ticks: int = 5
     collision_tolerance_m: float = 0.005
     stability_limit: float = 1.0
+
+    def __post_init__(self):
+        for name in ("max_branch_jump_rad", "collision_tolerance_m", "stability_limit"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"MotionCheckParams.{name} must be >= 0, got {v}")
+        if self.max_failed_ticks < 0:
+            raise ValueError("MotionCheckParams.max_failed_ticks must be >= 0")
 
 
 def _options(params: MotionCheckParams):
@@ -206,21 +214,13 @@ class MotionController:
 
     def __init__(self, collision_model: WorkcellCollisionModel, params: MotionCheckParams):
         from bimanual.core.qp import BimanualQP
-        from bimanual.simulate import SimulationOptions
+        from bimanual.simulate import ControllerCollisionModel, SimulationOptions
 
         sim = SimulationOptions()
         self.params = params
         self.period_s = sim.control_period_s
         self.tolerance = (sim.grasp_tolerance_m, sim.grasp_tolerance_rad)
-        model = WorkcellCollisionModel(
-            collision_model.board_size,
-            collision_model.boxes,
-            collision_model.X_WBase["left"],
-            collision_model.X_WBase["right"],
-            self_collision=collision_model.self_collision,
-            board_edge_spacing=sim.board_edge_spacing_m,
-            arm_names=collision_model.arm_names,
-        )
+        model = ControllerCollisionModel(collision_model, sim)
         self.X_WBase = {a: np.asarray(model.X_WBase[a], dtype=float) for a in ARMS}
         self.qp = BimanualQP(sim.qp_params, model)
         self.thickness = float(model.board_size[2])
@@ -230,7 +230,7 @@ class MotionController:
         qp.reset()
         held = seg.holding() if seg.kind == "carry" else prev.holding()
         held_by = tuple(a for a in ARMS if a in held)
-        openings = tuple(self.thickness if a in held else ARM_FINGER_OPEN_M for a in ARMS)
+        openings = tuple(self.thickness if a in held else OPEN_OPENING_M for a in ARMS)
         q = {a: np.asarray(prev.q[a], dtype=float).copy() for a in ARMS}
         qdot = np.zeros(14)
         X_WB = np.asarray(prev.X_WB, dtype=float).copy()
@@ -247,7 +247,7 @@ class MotionController:
             for a in ARMS:
                 pose, V, tb = paths[a].evaluate(t)
                 X = np.eye(4)
-                X[:3, :3] = _quat_matrix(pose[3:])
+                X[:3, :3] = rotation_from_quat(pose[None, 3:])[0]
                 X[:3, 3] = pose[:3]
                 Xd[a], Vd[a], tube[a] = X, V, tb
             res = qp.solve(q["left"], q["right"], qdot, Xd, Vd, tube, held_by, X_WB, openings)
@@ -280,14 +280,3 @@ class MotionController:
                 k, f"segment {k} ({seg.kind}): a collision row reaches {1e3 * worst:.1f} mm"
             )
         return q
-
-
-def _quat_matrix(q_wxyz: np.ndarray) -> np.ndarray:
-    w, x, y, z = q_wxyz
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )

@@ -108,6 +108,7 @@ from bimanual.core.candidates import (
     candidate_certificate,
     candidate_configuration,
     generate_candidates,
+    grasp_of,
     refine_stability,
 )
 from bimanual.core.collision import WorkcellCollisionModel
@@ -124,7 +125,7 @@ from bimanual.core.plan import (
 )
 from bimanual.core.stability import check_stability
 from bimanual.core.tasks import Task
-from bimanual.planners import NoPlanError, PlannerError
+from bimanual.planners import NoPlanError, PlannerError, raise_if_unresisted
 from bimanual.planners.motion import MotionCheckParams, MotionInfeasible
 
 PARK = Q_READY  # where a free arm waits [rad]
@@ -183,6 +184,8 @@ class PlannerParams:
             raise PlannerError(
                 "PlannerParams: max_replans must be >= 0, table_seeds and table_yaws >= 1"
             )
+        if self.intermediate_attempts < 1:
+            raise PlannerError("PlannerParams: intermediate_attempts must be >= 1")
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -909,22 +912,13 @@ def plan_task(
     cs = generate_candidates(
         workcell,
         ops,
-        (initial.X_WB, _grasp_obj(initial, "left"), _grasp_obj(initial, "right"),
+        (initial.X_WB, grasp_of(initial.grasp["left"]), grasp_of(initial.grasp["right"]),
          initial.q["left"], initial.q["right"]),
         params.candidates,
         performance_map,
         cand_rng,
     )  # fmt: skip
-    for m, op in enumerate(ops):
-        if not cs.stable[m].any():
-            finite = cs.u[m][np.isfinite(cs.u[m])]
-            best = float(finite.min()) if len(finite) else float("inf")
-            raise NoPlanError(
-                f"operation {op.id!r}: no configuration resists it "
-                f"(best utilisation {best:.3f}, stable needs <= 1)",
-                op.id,
-                best,
-            )
+    raise_if_unresisted(cs, ops)
     t_cand = time.perf_counter() - t0
     ctx = HoldContext.from_scenario(scenario, task.board, collision=workcell.collision)
     oracle = _Oracle(ctx, iparams, seed, cs.grasps, _reference_poses(params), params.table_seeds)
@@ -1098,11 +1092,3 @@ def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, ind
             builder.add("operate", target, operations=[ops[m].id],
                         duration=ops[m].duration_s, certificates=[cert])  # fmt: skip
     return None
-
-
-def _grasp_obj(config: Configuration, arm: str) -> Grasp | None:
-    g = config.grasp[arm]
-    if g is None:
-        return None
-    edge, s, flip = g.id.split("/")
-    return Grasp(g.id, g.X_BG, edge, float(s), flip)
