@@ -10,8 +10,12 @@ tables and decisions), intermediates (the path's certificates, intersection sear
 seeded by the oracle, MTC, segments); the regrasps, the intermediate poses and the
 repeated searches. Target: at most 5 s per task.
 
+With ``--motion-check`` the planner plays each transition with the simulation's paths
+and QP (``PlannerParams(motion_check=True)``, :mod:`bimanual.planners.motion`), and the
+motion rejections are reported too.
+
 Run: ``python benchmarks/bench_planner.py [--task combined] [--seeds 10] [--first 0]
-[--online]``.
+[--online] [--motion-check] [--max-replans N]``.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from bimanual.core.performance_map import load_or_build_map  # noqa: E402
 from bimanual.core.tasks import generate_task  # noqa: E402
 from bimanual.core.validate import validate_plan  # noqa: E402
 from bimanual.planners import NoPlanError  # noqa: E402
-from bimanual.planners.ours import plan_task  # noqa: E402
+from bimanual.planners.ours import PlannerParams, plan_task  # noqa: E402
 
 TARGET_S = 5.0
 
@@ -44,12 +48,18 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first", type=int, default=0, help="first seed")
     ap.add_argument("--online", action="store_true")
+    ap.add_argument("--motion-check", action="store_true", help="PlannerParams.motion_check")
+    ap.add_argument("--max-replans", type=int, default=None, help="PlannerParams.max_replans")
     args = ap.parse_args()
+    params = PlannerParams(motion_check=args.motion_check)
+    if args.max_replans is not None:
+        params = PlannerParams(motion_check=args.motion_check, max_replans=args.max_replans)
     print(machine_info("networkx", "scipy"))
     t = time.perf_counter()
     pmap = load_or_build_map()
     print(f"performance map ready in {time.perf_counter() - t:.1f} s (not timed below)")
-    print(f"task {args.task}{' (online)' if args.online else ''}")
+    print(f"task {args.task}{' (online)' if args.online else ''}"
+          f"{' (motion check)' if args.motion_check else ''}")  # fmt: skip
     head = ("seed", 4), ("ops", 4), ("plan [s]", 9), ("cand", 6), ("search", 6), ("oracle", 6)
     head += ("interm", 6), ("regr", 4), ("poses", 5), ("replan", 6), ("worst u", 7), ("valid", 5)
     print(" ".join(f"{name:>{w}}" for name, w in head))
@@ -58,7 +68,8 @@ def main() -> int:
         task = generate_task(args.task, seed)
         t0 = time.perf_counter()
         try:
-            plan = plan_task(task, seed=seed, online=args.online, performance_map=pmap)
+            plan = plan_task(task, seed=seed, online=args.online, performance_map=pmap,
+                             params=params)  # fmt: skip
         except NoPlanError as e:
             failed += 1
             print(f"{seed:>4} {len(task):>4} {time.perf_counter() - t0:>9.2f}  no plan: {e}")
@@ -71,6 +82,8 @@ def main() -> int:
               f"{s['search_time_s']:>6.2f} {s['oracle_time_s']:>6.2f} "
               f"{s['intermediate_time_s']:>6.2f} {s['regrasps']:>4} {s['intermediates']:>5} "
               f"{s['replans']:>6} {s['worst_utilisation']:>7.3f} {str(ok):>5}")  # fmt: skip
+        if args.motion_check:
+            print(f"     motion rejections: {len(s['motion_rejections'])}")
     if times:
         times = np.array(times)
         verdict = "met" if times.max() <= TARGET_S and not failed else "NOT met"

@@ -29,8 +29,9 @@ functions (:func:`bimanual.systems.promp_source.segment_motion`, ``motion_time``
   unstable is infeasible too).
 
 The planner (:mod:`bimanual.planners.ours`) calls it after each transition it builds when
-``PlannerParams.motion_check`` is set (off by default: on the combined tasks the check
-rejects every move out of the initial hold, see the README), tries other intermediates
+``PlannerParams.motion_check`` is set (off by default: it multiplies the planning time,
+33 s instead of 1.7 s on combined seed 0, and does not find a plan for every task; see
+the README), tries other intermediates
 away from a rejected one, and otherwise searches again without the rejected move.
 """
 
