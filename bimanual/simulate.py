@@ -341,7 +341,8 @@ def MakeSimulationDiagram(
         meshcat: visualise in this Meshcat.
         options: simulation options.
         make_controller: ``make_controller(collision_model, options) -> System`` with the
-            QPController's ports (default: the QPController).
+            QPController's ports (default: the QPController); its ``{arm}.posture_desired``
+            inputs are optional (connected when it has them).
 
     Raises:
         PlanError: the plan does not fit the workcell or its timeline is inconsistent.
@@ -401,6 +402,11 @@ def MakeSimulationDiagram(
         connect(state, logger.GetInputPort(f"{arm}.state"))
         for name in ("pose_desired", "twist_desired", "tube"):
             connect(source.GetOutputPort(f"{arm}.{name}"), controller.GetInputPort(f"{arm}.{name}"))
+        if controller.HasInputPort(f"{arm}.posture_desired"):  # optional for a custom one
+            connect(
+                source.GetOutputPort(f"{arm}.posture_desired"),
+                controller.GetInputPort(f"{arm}.posture_desired"),
+            )
         connect(
             source.GetOutputPort(f"{arm}.pose_desired"), logger.GetInputPort(f"{arm}.pose_desired")
         )

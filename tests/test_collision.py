@@ -560,12 +560,13 @@ def test_distance_constraints_gradients_match_finite_differences(model):
     assert checked >= 14 * len(labels) - 5
 
 
-def test_board_fixed_for_free_arm_rows_are_the_gradient_with_the_board_frozen(model):
-    """board_fixed_for_free_arm, in a one-arm hold: a row between a body of the free arm
-    and the board has zero entries on the holder's joints and is d(d)/dq with the board
-    frozen in its pose (finite differences); the distances and every other row (the
-    holder's rows, the board against the table and the obstacle) are those without the
-    flag; with both holders or none the flag changes nothing."""
+def test_hold_fixed_for_free_arm_rows_are_the_gradient_with_the_hold_frozen(model):
+    """hold_fixed_for_free_arm, in a one-arm hold: a row between a body of the free arm
+    and the board or a body of the holding arm has zero entries on the holder's joints
+    and is d(d)/dq with the hold frozen in its pose (finite differences); the distances
+    and every other row (the holder's own rows, the board against the table and the
+    obstacle) are those without the flag; with both holders or none the flag changes
+    nothing."""
     qL, qR, X_GB = _constraint_case()
     h = 1e-6
     for holder, free_arm in (("left", "right"), ("right", "left")):
@@ -574,13 +575,18 @@ def test_board_fixed_for_free_arm_rows_are_the_gradient_with_the_board_frozen(mo
         d0, J0, labels0 = _rows(model, qL, qR, X_WB, holder)
         d, J, labels = model.distance_constraints(
             qL, qR, X_WB, holder, influence_distance=0.25, return_labels=True,
-            board_fixed_for_free_arm=True,
+            hold_fixed_for_free_arm=True,
         )  # fmt: skip
         assert labels == labels0
         np.testing.assert_array_equal(d, d0)
         free = [k for k, lab in enumerate(labels) if lab.startswith(f"{free_arm}:")]
         free = [k for k in free if labels[k].endswith("|board")]
         assert len(free) >= 4
+        between = [
+            k for k, lab in enumerate(labels) if lab.startswith("left:") and "|right:" in lab
+        ]
+        assert len(between) >= 2  # rows between the arms: the holder's side is fixed too
+        free += between
         cols = slice(0, 7) if holder == "left" else slice(7, 14)
         for k, lab in enumerate(labels):
             if k in free:
@@ -598,6 +604,8 @@ def test_board_fixed_for_free_arm_rows_are_the_gradient_with_the_board_frozen(mo
                 ds, _, ls = _rows(model, qL + sign * dq[:7], qR + sign * dq[7:], X_WB, holder, 0.4)
                 values.append(dict(zip(ls, ds, strict=True)))
             for k in free:
+                if k in between and j in range(14)[cols]:
+                    continue  # the holder's joints do move its bodies; the row ignores it
                 fd = (values[0][labels[k]] - values[1][labels[k]]) / (2 * h)
                 assert J[k, j] == pytest.approx(fd, abs=1e-6), (labels[k], j)
     X_WB = _held_board(model, qL, X_GB)
@@ -605,7 +613,7 @@ def test_board_fixed_for_free_arm_rows_are_the_gradient_with_the_board_frozen(mo
         rows0 = _rows(model, qL, qR, X_WB, held)
         rows = model.distance_constraints(
             qL, qR, X_WB, held, influence_distance=0.25, return_labels=True,
-            board_fixed_for_free_arm=True,
+            hold_fixed_for_free_arm=True,
         )  # fmt: skip
         assert rows[2] == rows0[2]
         np.testing.assert_array_equal(rows[0], rows0[0])
@@ -758,7 +766,7 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled,
     qR1 = qR0 + rng.uniform(-0.6, 0.6, 7)
     tracker = model.distance_constraint_tracker(
         12, influence_distance=0.1, cache_margin=0.03, compiled=compiled,
-        board_fixed_for_free_arm=fixed,
+        hold_fixed_for_free_arm=fixed,
     )  # fmt: skip
     assert tracker.compiled == (compiled and KERNELS)
     held = "left"
@@ -774,7 +782,7 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled,
             assert tracker.refreshes == refreshes + 1
         d0, J0, labels0 = model.distance_constraints(
             qL, qR, X_WB, held, num_constraints=12, return_labels=True,
-            board_fixed_for_free_arm=fixed,
+            hold_fixed_for_free_arm=fixed,
         )  # fmt: skip
         _assert_same_rows((d, J, labels), (d0, J0, labels0))
         for a, qa in enumerate((qL, qR)):
@@ -825,8 +833,8 @@ def test_compiled_tracker_equals_numpy_tracker(model, fixed):
     free_board_rows = 0
     for held, board, w in (("left", True, None), (("left", "right"), True, (0.03, 0.01)),
                            ((), False, 0.02), ("right", False, 0.015)):  # fmt: skip
-        fast = model.distance_constraint_tracker(16, compiled=True, board_fixed_for_free_arm=fixed)
-        slow = model.distance_constraint_tracker(16, compiled=False, board_fixed_for_free_arm=fixed)
+        fast = model.distance_constraint_tracker(16, compiled=True, hold_fixed_for_free_arm=fixed)
+        slow = model.distance_constraint_tracker(16, compiled=False, hold_fixed_for_free_arm=fixed)
         assert fast.compiled and not slow.compiled
         for k in range(60):
             qL, qR = qL0 + k * step[0], qR0 + k * step[1]

@@ -80,8 +80,42 @@ def test_ports(source):
     assert sizes == {
         f"{a}.{n}": s
         for a in ARMS
-        for n, s in (("pose_desired", 7), ("twist_desired", 6), ("tube", 2))
-    }
+        for n, s in (("pose_desired", 7), ("twist_desired", 6), ("tube", 2),
+                     ("posture_desired", 7))
+    }  # fmt: skip
+
+
+def test_posture_goes_straight_between_the_plan_configurations(plan, source):
+    """posture_desired: along a carry or reach, from the previous configuration's joints
+    (at its start) to the segment's (from the end of the motion on), on the minimum-jerk
+    profile in between; elsewhere the segment's joints; the port gives Posture."""
+    tl = source.timeline()
+    moving = 0
+    for timing in tl.segments:
+        seg = plan.segments[timing.index]
+        prev = tl.configuration_before(timing.index)
+        for arm in ARMS:
+            end = source.Posture(timing.end_s, timing.index, arm)
+            np.testing.assert_allclose(end, seg.q[arm], atol=1e-12)
+            if timing.kind in ("carry", "reach") and timing.motion_s > 0:
+                moving += 1
+                start = source.Posture(timing.start_s, timing.index, arm)
+                np.testing.assert_allclose(start, prev.q[arm], atol=1e-12)
+                mid = source.Posture(timing.start_s + 0.5 * timing.motion_s, timing.index, arm)
+                np.testing.assert_allclose(mid, 0.5 * (prev.q[arm] + seg.q[arm]), atol=1e-12)
+            else:
+                mid = source.Posture(0.5 * (timing.start_s + timing.end_s), timing.index, arm)
+                np.testing.assert_allclose(mid, seg.q[arm], atol=1e-12)
+    assert moving >= 2
+    context = source.CreateDefaultContext()
+    timing = next(t for t in tl.segments if t.kind == "reach")
+    context.SetTime(timing.start_s + 0.3 * timing.motion_s)
+    source.get_input_port(0).FixValue(context, [timing.index])
+    for arm in ARMS:
+        np.testing.assert_allclose(
+            source.GetOutputPort(f"{arm}.posture_desired").Eval(context),
+            source.Posture(context.get_time(), timing.index, arm),
+        )
 
 
 def test_constant_segments_hold_the_configuration(plan, source):

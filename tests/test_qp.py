@@ -287,7 +287,7 @@ def test_every_limit_holds_on_random_inputs(seed, near_limits, held, board):
     # Collision rows, recomputed.
     d, J = MODEL.distance_constraints(
         q[0], q[1], X_WB, held, influence_distance=p.influence_distance,
-        num_constraints=p.num_collision_rows, board_fixed_for_free_arm=p.board_fixed_for_free_arm,
+        num_constraints=p.num_collision_rows, hold_fixed_for_free_arm=p.hold_fixed_for_free_arm,
     )  # fmt: skip
     d_next = d + J @ qdot * p.dt
     need, out_of_reach = collision_rates(p, d, J, qdot_prev, qp._lo[:14], qp._hi[:14])
@@ -386,6 +386,68 @@ def test_manipulability_term_raises_the_minimum_singular_value():
         assert np.linalg.norm(tcp_pose("left", q[0])[:3, 3] - X["left"][:3, 3]) < 2e-3
     assert final[0.0] == pytest.approx(sigma0, abs=1e-9)
     assert final[k_default] > 1.15 * sigma0
+
+
+def test_posture_term_moves_the_arm_along_its_self_motion_to_the_reference():
+    """The desired pose held still, a posture reference of the same pose on the other end
+    of a stretch of the arm's self-motion: the term moves the joints to it while the TCP
+    stays (the null-space projector keeps it off the tracking task); without a reference,
+    or with a non-finite one, the ticks are those without the term."""
+    qL, qR = hold_configuration()
+    X = {a: tcp_pose(a, q) for a, q in zip(ARMS, (qL, qR), strict=True)}
+    # The same TCP pose at q7 -+ 0.4: a point of the arm's self-motion.
+    X_BaseG = np.linalg.inv(MODEL.X_WBase["left"]) @ X["left"]
+    sols = np.concatenate(
+        [np.asarray(K.inverse_kinematics(X_BaseG, qL[6] + d, qL[0])).reshape(-1, 7)
+         for d in (-0.4, 0.4)]
+    )  # fmt: skip
+    sols = sols[np.isfinite(sols).all(axis=1) & (sols > Q_MIN + 0.1).all(axis=1)]
+    sols = sols[(sols < Q_MAX - 0.1).all(axis=1)]
+    ref = sols[np.argmin(np.abs(sols - qL).max(axis=1))]
+    assert 0.3 < np.abs(ref - qL).max() < 1.5
+    qp = free_qp(k_manip=0.0)
+    q = np.array([qL, qR])
+    qdot = np.zeros(14)
+    tube = {a: (0.02, 0.005) for a in ARMS}
+    V = {a: np.zeros(6) for a in ARMS}
+    for _ in range(700):
+        r = qp.solve(q[0], q[1], qdot, X, V, tube, (), None, q_posture={"left": ref})
+        assert r.ok, r.reason
+        qdot = r.qdot
+        q = q + qdot.reshape(2, 7) * qp.params.dt
+        assert np.linalg.norm(tcp_pose("left", q[0])[:3, 3] - X["left"][:3, 3]) < 2e-3
+    assert np.abs(q[0] - ref).max() < 0.02
+    np.testing.assert_allclose(q[1], qR, atol=1e-6)  # no reference for the right arm
+    # No reference, None per arm, or NaN: the same tick as without the argument.
+    args = (qL + 0.01, qR, np.zeros(14), X, V, tube, (), None)
+    base = free_qp(k_manip=0.0).solve(*args)
+    for posture in (None, {"left": None, "right": None}, (np.full(7, np.nan), None)):
+        r = free_qp(k_manip=0.0).solve(*args, q_posture=posture)
+        np.testing.assert_allclose(r.qdot, base.qdot, rtol=0, atol=1e-12)
+    with pytest.raises(QPError, match="q_posture"):
+        free_qp().solve(*args, q_posture={"left": np.zeros(3)})
+
+
+def test_posture_term_leaves_the_tcp_twist_alone():
+    """On random ticks, the posture term changes qdot only along each arm's self-motion:
+    the TCP twists with and without it agree to the projector's damping."""
+    rng = np.random.default_rng(4)
+    checked = 0
+    for k in range(30):
+        args = _tick_inputs(rng, k)
+        ref = (args[0] + rng.normal(scale=0.3, size=7), args[1] + rng.normal(scale=0.3, size=7))
+        a = free_qp(k_manip=0.0, slack_max=np.inf).solve(*args)
+        b = free_qp(k_manip=0.0, slack_max=np.inf).solve(*args, q_posture=ref)
+        if not (a.ok and b.ok):
+            continue
+        for i, arm in enumerate(ARMS):
+            J = world_jacobian(arm, args[i])
+            sl = slice(7 * i, 7 * i + 7)
+            assert np.linalg.norm(J @ (b.qdot[sl] - a.qdot[sl])) < 5e-3 * max(
+                1.0, np.linalg.norm(b.qdot[sl] - a.qdot[sl])
+            )
+        checked += 1
+    assert checked >= 15
 
 
 def _above_obstacle():
@@ -501,7 +563,7 @@ def test_free_arm_reaching_for_a_board_held_by_one_arm_leaves_the_holder_still()
     moved = {}
     for fixed in (True, False):
         # No manipulability term or repulsion: the holder's own reference keeps it at rest.
-        p = QPParams(k_manip=0.0, eta_rep=0.0, board_fixed_for_free_arm=fixed)
+        p = QPParams(k_manip=0.0, eta_rep=0.0, hold_fixed_for_free_arm=fixed)
         qp = BimanualQP(p, MODEL)
         q, qdot = np.array([qL0, qR0]), np.zeros(14)
         qdot_holder, d_min = 0.0, np.inf
@@ -686,7 +748,7 @@ def test_compiled_rows_equal_numpy_rows(with_model, fixed):
     def make(**kw):
         if not with_model:
             return free_qp(**kw)
-        return BimanualQP(QPParams(board_fixed_for_free_arm=fixed, **kw), MODEL)
+        return BimanualQP(QPParams(hold_fixed_for_free_arm=fixed, **kw), MODEL)
 
     fast, slow = make(compiled=True), make(compiled=False)
     assert fast._compiled and not slow._compiled
@@ -703,7 +765,7 @@ def test_compiled_rows_equal_numpy_rows(with_model, fixed):
             cols = slice(0, 7) if held == ("left",) else slice(7, 14)
             _, J, labels = MODEL.distance_constraints(
                 *args[:2], args[7], held, num_constraints=fast.params.num_collision_rows,
-                return_labels=True, board_fixed_for_free_arm=fixed,
+                return_labels=True, hold_fixed_for_free_arm=fixed,
             )  # fmt: skip
             for k_row, lab in enumerate(labels):
                 if lab.startswith(f"{free}:") and lab.endswith("|board"):

@@ -1408,7 +1408,7 @@ class WorkcellCollisionModel:
         influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
         num_constraints: int | None = None,
         return_labels: bool = False,
-        board_fixed_for_free_arm: bool = False,
+        hold_fixed_for_free_arm: bool = False,
     ):
         """Signed distances below the influence distance and their joint gradients, for one
         configuration: ``d + J qdot dt >= d_safe`` is the linearised collision constraint.
@@ -1441,15 +1441,16 @@ class WorkcellCollisionModel:
         point on that arm's ``panda_link7`` (all seven joints); held by both arms, the
         average of the two (equal when the cooperative constraint keeps the grasps
         fixed relative to each other); not held, the board is fixed. With
-        ``board_fixed_for_free_arm``, the board counts as fixed (its J_B is zero) in the
-        rows between it and a body of an arm that does not hold it while the other arm
-        does (a one-arm hold): such a row is then the gradient of the distance with the
-        board frozen in its pose, ``n^T J_A(p_A)`` on the free arm's joints alone, so a
-        controller keeps the clearance by moving the free arm only and not by pushing the
-        board away with its holder. The board's rows against the static boxes, and the
-        rows of the holding arm's bodies, keep the board's motion with its holder; with
-        two holders or none nothing changes. The linearisation is first order: normals
-        and witness points are frozen over one tick.
+        ``hold_fixed_for_free_arm``, while one arm holds the board and the other does not
+        (a one-arm hold), the hold (the board and the holding arm) counts as fixed in
+        the rows between it and a body of the free arm: the board's or the holder body's
+        part of the row is zero, so the row is the gradient of the distance with the
+        hold frozen in its pose, ``n^T J_A(p_A)`` on the free arm's joints alone, and a
+        controller keeps the clearance by moving the free arm only, not by pushing the
+        lone holder (and the board with it) away. The board's rows against the static
+        boxes and the holder's own rows (self-collision, against the boxes) keep the
+        true gradient; with two holders or none nothing changes. The linearisation is
+        first order: normals and witness points are frozen over one tick.
 
         Args:
             q_left, q_right: joint positions (7,) [rad].
@@ -1465,9 +1466,9 @@ class WorkcellCollisionModel:
                 ``"right:panda_link6|board"``, ``"board|table#vA3"`` (board corner 3),
                 ``"board|table#e5"`` (board edge 5), ``"board|obstacle#corner2"`` (box
                 corner 2); ``""`` for padding.
-            board_fixed_for_free_arm: in a one-arm hold, the board is fixed in its rows
-                against the free arm's bodies (see Gradient); False: the exact gradient
-                ``dd/dq`` of every row.
+            hold_fixed_for_free_arm: in a one-arm hold, the board and the holding arm
+                are fixed in their rows against the free arm's bodies (see Gradient);
+                False: the exact gradient ``dd/dq`` of every row.
 
         Returns:
             d: (K,) [m]; J: (K, 14) [m/rad], columns [q_left, q_right]; labels (K,) list
@@ -1492,8 +1493,8 @@ class WorkcellCollisionModel:
         d = d[order]
         pts = np.concatenate([p[1] for p in parts], axis=1)[:, order]  # (3 [pA, pB, n], K, 3)
         att = np.concatenate([p[2] for p in parts])[order]
-        if board_fixed_for_free_arm:
-            att = _board_fixed_for_free_arm(att, held)
+        if hold_fixed_for_free_arm:
+            att = _hold_fixed_for_free_arm(att, held)
         J = self._rows_jacobian(X, pts, att, held)
         labels = None
         if return_labels:
@@ -1516,7 +1517,7 @@ class WorkcellCollisionModel:
         influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
         cache_margin: float = DEFAULT_CACHE_MARGIN,
         compiled: bool = True,
-        board_fixed_for_free_arm: bool = False,
+        hold_fixed_for_free_arm: bool = False,
     ) -> DistanceConstraintTracker:
         """A :class:`DistanceConstraintTracker`: :meth:`distance_constraints` for a control
         loop, the same rows at a fraction of the cost (see there)."""
@@ -1526,7 +1527,7 @@ class WorkcellCollisionModel:
             influence_distance=influence_distance,
             cache_margin=cache_margin,
             compiled=compiled,
-            board_fixed_for_free_arm=board_fixed_for_free_arm,
+            hold_fixed_for_free_arm=hold_fixed_for_free_arm,
         )
 
     # One configuration: the steps of distance_constraints -------------------------------
@@ -1830,15 +1831,18 @@ class WorkcellCollisionModel:
 _NO_ROWS = (np.zeros(0), np.zeros((3, 0, 3)), np.zeros((0, 2), dtype=int), list)
 
 
-def _board_fixed_for_free_arm(att: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
-    """Attachment codes (k, 2) of rows, the board's replaced by the static code in the rows
-    between the board and a body of the arm that does not hold it in a one-arm hold (the
-    board counts as fixed there; see distance_constraints, ``board_fixed_for_free_arm``).
-    att itself when nothing changes, else a copy."""
+def _hold_fixed_for_free_arm(att: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
+    """Attachment codes (k, 2) of rows, in a one-arm hold: in the rows between a body of
+    the arm that does not hold the board and the board or a body of the holding arm, the
+    board's and the holder's codes are replaced by the static code (the hold counts as
+    fixed there; see distance_constraints, ``hold_fixed_for_free_arm``). att itself when
+    nothing changes, else a copy."""
     if len(held) != 1 or len(att) == 0:
         return att
-    free = (att < _STATIC) & (att // NUM_BODIES != held[0])  # a body of the free arm
-    fix = (att == _BOARD) & free[:, ::-1]
+    arm_body = att < _STATIC
+    free = arm_body & (att // NUM_BODIES != held[0])  # a body of the free arm
+    hold = (att == _BOARD) | (arm_body & (att // NUM_BODIES == held[0]))
+    fix = hold & free[:, ::-1]
     if not fix.any():
         return att
     out = att.copy()
@@ -1950,7 +1954,7 @@ class DistanceConstraintTracker:
         cache_margin: how much further than the influence distance the candidates reach
             [m]; larger: fewer refreshes, more candidates per call.
         compiled: use the compiled kernels when numba is installed.
-        board_fixed_for_free_arm: as in distance_constraints (applied to the candidates'
+        hold_fixed_for_free_arm: as in distance_constraints (applied to the candidates'
             attachment codes at each refresh, so both paths give the same rows).
 
     Attributes:
@@ -1958,7 +1962,7 @@ class DistanceConstraintTracker:
             compiled: a buffer that the next call overwrites).
         calls, refreshes: counts of calls and of refreshes.
         compiled: whether the calls use the compiled kernels.
-        board_fixed_for_free_arm: the argument.
+        hold_fixed_for_free_arm: the argument.
     """
 
     def __init__(
@@ -1969,7 +1973,7 @@ class DistanceConstraintTracker:
         influence_distance: float = DEFAULT_INFLUENCE_DISTANCE,
         cache_margin: float = DEFAULT_CACHE_MARGIN,
         compiled: bool = True,
-        board_fixed_for_free_arm: bool = False,
+        hold_fixed_for_free_arm: bool = False,
     ):
         if int(num_constraints) != num_constraints or num_constraints < 0:
             raise ValueError(f"num_constraints must be an integer >= 0, got {num_constraints}")
@@ -1982,7 +1986,7 @@ class DistanceConstraintTracker:
         self.influence_distance = float(influence_distance)
         self.cache_margin = float(cache_margin)
         self.compiled = bool(compiled) and _kernels.AVAILABLE
-        self.board_fixed_for_free_arm = bool(board_fixed_for_free_arm)
+        self.hold_fixed_for_free_arm = bool(hold_fixed_for_free_arm)
         self.frames: np.ndarray | None = None
         self.calls = 0
         self.refreshes = 0
@@ -2042,8 +2046,8 @@ class DistanceConstraintTracker:
         self._cand = self.model._tick_candidates(
             P, X_WB, held, self.influence_distance + self.cache_margin
         )
-        if self.board_fixed_for_free_arm:  # valid until the next refresh (held is in key)
-            self._cand.att = _board_fixed_for_free_arm(self._cand.att, held)
+        if self.hold_fixed_for_free_arm:  # valid until the next refresh (held is in key)
+            self._cand.att = _hold_fixed_for_free_arm(self._cand.att, held)
         self._key = key
         self._X_WB0 = None if X_WB is None else X_WB.copy()
         self.refreshes += 1

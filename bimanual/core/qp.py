@@ -16,6 +16,7 @@ Cost (Eq. 21)
          - k2 grad sigma_a . qdot_a                         manipulability
          + k3 || s ||^2                                     slack
          + lambda || qdot ||^2                              damping
+         + k_p || N_a (qdot_a - v_post_a) ||^2              posture (optional)
 
 - W = diag(w_rot, w_rot, w_rot, 1, 1, 1) weighs angular against linear velocity.
 - The reference twist (Eq. 23, the APF of Khatib 1986 on the TCP) is
@@ -33,6 +34,16 @@ Cost (Eq. 21)
   null space of the tracking task, and raises sigma_min.
 - The slack has a lower priority than tracking (paper): k3 is moderate, so the tube bends
   rather than forcing violent motion back into it.
+- Posture: given a joint reference q_post of an arm (the ``q_posture`` argument of
+  :meth:`BimanualQP.solve`; none: no term), the cost
+  ``k_p || N_a (qdot_a - v_post_a) ||^2`` with ``v_post = k_pg (q_post - q)`` (capped per
+  joint at ``posture_speed_max``) and ``N_a = I - J_a^T (J_a J_a^T + mu^2 I)^-1 J_a``
+  (mu = 0.01) the projector onto the arm's self-motion, so that the term never competes
+  with tracking: it moves the arm along its one-dimensional self-motion toward the
+  joint trajectory the plan expects (the same IK branch, away from the joint limits and
+  self-collisions the self-motion would otherwise drift into) and brings it to the
+  planned joint positions where the TCP path ends at their pose. The paper's QP has no
+  such term.
 
 Constraints (Eq. 22)
 --------------------
@@ -60,14 +71,15 @@ Constraints (Eq. 22)
   the arm arrive at full speed and then cannot brake within the acceleration limits);
   a pair already closer than d_safe must separate, at up to v_rec
   (``collision_recovery_speed``). Padding rows have J_d = 0 and always hold.
-  J_d is the rows' joint gradient, with one exception (``board_fixed_for_free_arm``, on
+  J_d is the rows' joint gradient, with one exception (``hold_fixed_for_free_arm``, on
   by default): while one arm holds the board and the other is free (releasing, reaching,
-  grasping), the rows between the free arm's bodies and the board take the board as
-  fixed (its part of J_d is zero), so the free arm alone keeps clear of it and the holder
-  keeps tracking its reference (with the board's true gradient, the lone holder would
-  carry the board away from an approaching hand, off its planned pose, and the hold's
-  grasp load with it). The board's rows against the table and the obstacle, the holder's
-  own rows, and every row while both arms hold use the true gradient.
+  grasping), the rows between the free arm's bodies and the hold (the board and the
+  holding arm's bodies) take the hold as fixed (its part of J_d is zero), so the free
+  arm alone keeps clear and the holder keeps tracking its reference (with the true
+  gradient, the lone holder would move away from an approaching arm, carrying the board
+  off its planned pose and overloading its one-arm grasp). The board's rows against the
+  table and the obstacle, the holder's own rows, and every row while both arms hold use
+  the true gradient.
   The damper alone would let an arm approach at any speed the velocity limits allow and
   then ask for a deceleration of xi_d / dt times its closing speed, beyond what its
   acceleration limits give. With ``collision_braking`` (on by default) the rows account
@@ -176,6 +188,8 @@ NUM_SLACK = 4  # [rot, pos] per arm
 NUM_VARS = 2 * NUM_JOINTS + NUM_SLACK
 NUM_TUBE_ROWS = 24  # 6 axes x 2 arms x (upper, lower)
 NUM_COOP_ROWS = 6
+_EYE7 = np.eye(NUM_JOINTS)
+_POSTURE_DAMPING = 1e-4 * np.eye(6)  # lambda^2 of the posture term's null-space projector
 _HELD_INDEX = {(): (), ("left",): (0,), ("right",): (1,), ("left", "right"): (0, 1)}
 SOLVERS = ("active_set", "osqp", "clarabel")
 _ACTIVE_TOL = 1e-4  # a row or bound within this (relative) of u is taken as active
@@ -219,6 +233,10 @@ class QPParams:
         k_manip: k2, weight of the manipulability term [s] (per unit of d sigma/dt).
         k_slack: k3, weight of the tube slack [1/m^2 or 1/rad^2].
         damping: lambda, weight of ||qdot||^2 [s^2/rad^2].
+        k_posture: k_p, weight of the posture term [s^2/rad^2] (module docstring); it
+            acts only on the arms given a ``q_posture`` reference.
+        posture_gain: k_pg, the posture velocity's gain toward the reference [1/s].
+        posture_speed_max: cap of the posture velocity per joint [rad/s].
         k_att: attractive gain of the APF toward the desired pose [1/s].
         v_att_max: caps of the attractive twist, (angular [rad/s], linear [m/s]).
         eta_rep: eta, repulsive gain of the APF [m^3/s]; 0 turns it off.
@@ -236,9 +254,9 @@ class QPParams:
         influence_distance: pairs closer than this give collision rows [m].
         num_collision_rows: collision rows per tick (fixed program size) [-].
         cache_margin: candidate margin of the collision rows' tracker [m].
-        board_fixed_for_free_arm: in a one-arm hold, the rows between the free arm and
-            the board treat the board as fixed (module docstring); False: the board moves
-            with its holder in every row (the true gradient).
+        hold_fixed_for_free_arm: in a one-arm hold, the rows between the free arm and
+            the hold (the board and the holding arm) treat the hold as fixed (module
+            docstring); False: the true gradient in every row.
         collision_braking: the collision rows account for the acceleration limits
             (module docstring): an approach no faster than the arms can brake from
             before d_safe, and a row that no qdot within the joint velocity bounds meets
@@ -274,6 +292,9 @@ class QPParams:
     k_manip: float = 1e-3
     k_slack: float = 1e3
     damping: float = 1e-3
+    k_posture: float = 1e-2
+    posture_gain: float = 1.0
+    posture_speed_max: float = 0.5
     k_att: float = 2.0
     v_att_max: tuple[float, float] = (0.5, 0.25)
     eta_rep: float = 1e-4
@@ -290,7 +311,7 @@ class QPParams:
     influence_distance: float = DEFAULT_INFLUENCE_DISTANCE
     num_collision_rows: int = 12
     cache_margin: float = DEFAULT_CACHE_MARGIN
-    board_fixed_for_free_arm: bool = True
+    hold_fixed_for_free_arm: bool = True
     collision_braking: bool = True
     collision_brake_fraction: float = 0.5
     coop_gain: float = 5.0
@@ -314,6 +335,7 @@ class QPParams:
                 raise QPError(f"QPParams.{name} must be positive and finite, got {value}")
         nonneg = ("k_manip", "k_att", "eta_rep", "v_rep_max", "joint_margin", "d_safe")
         nonneg += ("coop_gain", "cache_margin", "collision_recovery_speed")
+        nonneg += ("k_posture", "posture_gain", "posture_speed_max")
         for name in nonneg:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -544,7 +566,7 @@ class BimanualQP:
                 influence_distance=p.influence_distance,
                 cache_margin=p.cache_margin,
                 compiled=p.compiled,
-                board_fixed_for_free_arm=p.board_fixed_for_free_arm,
+                hold_fixed_for_free_arm=p.hold_fixed_for_free_arm,
             )
             self._boxes = [(b.X_WBox, b.size) for b in collision_model.boxes]
         else:
@@ -714,6 +736,7 @@ class BimanualQP:
         held_by=(),
         X_WB=None,
         finger_openings=None,
+        q_posture=None,
     ) -> QPResult:
         """One control tick.
 
@@ -729,6 +752,9 @@ class BimanualQP:
             held_by: the arm(s) holding the board: (), "left", "right" or both.
             X_WB: board pose (4, 4) in the world, None if there is no board.
             finger_openings: see :class:`bimanual.core.collision.WorkcellCollisionModel`.
+            q_posture: joint references of the posture term, {"left", "right"} or a
+                (left, right) pair of (7,) [rad] or None; None (the whole argument or an
+                arm's entry) or a non-finite entry: no posture term for that arm.
 
         Returns:
             QPResult.
@@ -782,6 +808,8 @@ class BimanualQP:
             c, sigma, d_min = self._rows_numpy(
                 q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings
             )
+        if q_posture is not None and p.k_posture > 0.0:
+            c += self._posture(q, q_posture)
         t1 = time.perf_counter()
         u, refined, reason, t_solve, objective = self._solve_rows(c)
         t2 = t1 + t_solve
@@ -993,6 +1021,36 @@ class BimanualQP:
         return u, refined, "", t_solve, float(0.5 * u @ self._Q @ u + self._b @ u + c)
 
     # Pieces of the tick -----------------------------------------------------------------
+
+    def _posture(self, q: np.ndarray, q_posture) -> float:
+        """Adds the posture term of the arms with a finite reference to the cost's Q and
+        b; returns its constant."""
+        p = self.params
+        if isinstance(q_posture, Mapping):
+            refs = [q_posture.get(arm) for arm in ARMS]
+        else:
+            refs = list(q_posture)
+            if len(refs) != 2:
+                raise QPError("q_posture must be a (left, right) pair or a dict by arm")
+        c = 0.0
+        for a, ref in enumerate(refs):
+            if ref is None:
+                continue
+            ref = np.asarray(ref, dtype=float)
+            if ref.shape != (NUM_JOINTS,):
+                raise QPError(f"q_posture[{ARMS[a]}] must have shape (7,), got {ref.shape}")
+            if not np.isfinite(ref).all():
+                continue
+            v = np.clip(p.posture_gain * (ref - q[a]), -p.posture_speed_max, p.posture_speed_max)
+            J = self._J[a]
+            N = _EYE7 - J.T @ np.linalg.solve(J @ J.T + _POSTURE_DAMPING, J)
+            P = N.T @ N
+            cols = slice(NUM_JOINTS * a, NUM_JOINTS * (a + 1))
+            self._Q[cols, cols] += 2.0 * p.k_posture * P
+            Pv = P @ v
+            self._b[cols] -= 2.0 * p.k_posture * Pv
+            c += p.k_posture * float(v @ Pv)
+        return c
 
     def _held(self, held_by) -> tuple[str, ...]:
         if held_by is None:

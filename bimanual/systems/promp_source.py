@@ -42,13 +42,18 @@ Paths (computed once, on construction, for every segment and arm)
   timeline gives the motion exactly that, :class:`~bimanual.systems.grasp_planner.
   PlanTimeline`); no lift, detour, retreat, approach or imitation, and none of the
   warnings below (they are about the task-space paths). The QP controller tracks TCP
-  twists and has no joint-space (posture) reference, so a joint path is tracked in joint
-  space through its forward kinematics: the TCP follows the path's poses, and the joints
-  the path's up to the arm's one-dimensional self-motion, which the QP leaves to its
-  damping and manipulability terms (so the links need not sweep exactly what the
-  planner checked; the QP's own collision rows still apply). In a two-arm carry both
+  twists, and its posture term (``posture_desired``, the path's own joints here) holds
+  the arm's one-dimensional self-motion near the path's, so the joints follow the path
+  up to the weak pull of that term against tracking (the QP's own collision rows still
+  apply). In a two-arm carry both
   holders' paths are the plan's (a constrained planner keeps their TCPs at the grasps),
   and the cooperative constraint keeps the grasps' relative pose as in any carry.
+- posture (``{arm}.posture_desired``): the joint reference of the QP's posture term
+  (:class:`bimanual.core.qp.QPParams` ``k_posture``): along a carry or reach the joints
+  moving straight from the previous configuration's to the segment's, with the
+  minimum-jerk timing of the motion (:func:`posture_reference`), so that an arm tracking
+  its TCP path arrives on the IK branch the plan has at the end; along a joint path the
+  path's joints; otherwise the segment's joints.
 - everything else is constant: a holding arm at ``X_WB X_BG`` of the segment's
   configuration, a free arm at the forward kinematics of its joint positions.
 
@@ -92,12 +97,16 @@ interpolation of sign-continuous quaternions.
     - right.pose_desired
     - right.twist_desired
     - right.tube
+    - left.posture_desired
+    - right.posture_desired
 
 Ports:
     segment: (1,) the active segment's index (GraspPlanner's ``segment``).
     {arm}.pose_desired: (7,) [p_WG (3) [m], quaternion wxyz of R_WG (4)].
     {arm}.twist_desired: (6,) [w_WG (3) [rad/s], v_WG (3) [m/s]], world frame.
     {arm}.tube: (2,) [rotation radius [rad], position radius [m]].
+    {arm}.posture_desired: (7,) the joint reference of the QP's posture term [rad]
+        (:meth:`ProMPTrajectorySource.Posture`).
 """
 
 from __future__ import annotations
@@ -541,6 +550,27 @@ def ik_near(X_BaseG: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     return np.asarray(q, dtype=float) if bool(found) else q_ref.copy()
 
 
+def posture_reference(q_from: dict, q_to: dict, tau: float) -> dict:
+    """The joint references of the QP's posture term (:class:`bimanual.core.qp.QPParams`
+    ``k_posture``) at the fraction ``tau`` of a motion's time: each arm's joints move
+    straight from the previous configuration's to the segment's, timed by the
+    minimum-jerk profile (the paths' own timing law; 1 after the motion).
+
+    Args:
+        q_from, q_to: {arm: (7,)} joint positions [rad].
+        tau: elapsed fraction of the motion time (clipped to [0, 1]).
+
+    Returns:
+        {arm: (7,)} [rad].
+    """
+    s = float(minimum_jerk(tau))
+    out = {}
+    for a in ARMS:
+        q0 = np.asarray(q_from[a], dtype=float)
+        out[a] = q0 + s * (np.asarray(q_to[a], dtype=float) - q0)
+    return out
+
+
 def joint_samples(
     X_WBase: np.ndarray,
     q_a: np.ndarray,
@@ -600,6 +630,14 @@ def joint_path_samples(
     R = np.asarray(X_WBase, dtype=float)[:3, :3]
     V = np.hstack([V_B[:, :3] @ R.T, V_B[:, 3:] @ R.T])
     return SampledPath(ts, X, V, np.repeat(_floor_tube(options)[None], len(ts), axis=0))
+
+
+def _path_joints(seg, arm: str, t: float) -> np.ndarray:
+    """An arm's joints (7,) [rad] on a segment's joint path at time t [s] from its start
+    (the samples linearly interpolated, clamped to the ends)."""
+    ts = np.asarray(seg.path["t"], dtype=float)
+    q = np.asarray(seg.path[f"q_{arm}"], dtype=float).reshape(len(ts), 7)
+    return np.array([np.interp(t + ts[0], ts, q[:, j]) for j in range(7)])
 
 
 def path_arms(seg) -> tuple[str, ...]:
@@ -1027,6 +1065,14 @@ class ProMPTrajectorySource(LeafSystem):
                     ),
                     prerequisites_of_calc=deps,
                 )
+            self.DeclareVectorOutputPort(
+                f"{arm}.posture_desired",
+                panda.NUM_JOINTS,
+                lambda context, output, arm=arm: output.SetFromVector(
+                    self.Posture(context.get_time(), self._segment(context), arm)
+                ),
+                prerequisites_of_calc=deps,
+            )
 
     def _make_paths(self, promp: ProMP) -> list[dict[str, SampledPath]]:
         tl = self._timeline
@@ -1086,10 +1132,29 @@ class ProMPTrajectorySource(LeafSystem):
         timing = self._timeline.segments[segment]
         return self._paths[segment][arm].evaluate(t - timing.start_s)
 
+    def Posture(self, t: float, segment: int, arm: str) -> np.ndarray:
+        """The joint reference (7,) [rad] of ``arm`` for the QP's posture term at time t
+        [s] in ``segment``: along a carry or reach without a joint path, the joints moving
+        straight from the previous configuration's to the segment's over the motion time
+        (:func:`posture_reference`); along a joint path, the path's joints; otherwise
+        the segment's joint positions."""
+        timing = self._timeline.segments[segment]
+        seg = self._plan.segments[segment]
+        if seg.path is not None and arm in path_arms(seg):
+            return _path_joints(seg, arm, t - timing.start_s)
+        if timing.kind in ("carry", "reach") and timing.motion_s > 0.0:
+            prev = self._timeline.configuration_before(segment)
+            tau = (t - timing.start_s) / timing.motion_s
+            return posture_reference(prev.q, seg.q, tau)[arm]
+        return np.asarray(seg.q[arm], dtype=float)
+
+    def _segment(self, context: Context) -> int:
+        k = int(round(self._segment_port.Eval(context)[0]))
+        return min(max(k, 0), len(self._paths) - 1)
+
     def _evaluate(self, context: Context, arm: str):
         t = context.get_time()
-        k = int(round(self._segment_port.Eval(context)[0]))
-        k = min(max(k, 0), len(self._paths) - 1)
+        k = self._segment(context)
         key = (t, k)
         if self._memo is None or self._memo[0] != key:
             self._memo = (key, {a: self.Evaluate(t, k, a) for a in ARMS})

@@ -53,6 +53,8 @@ class QPController(LeafSystem):
         - right.pose_desired
         - right.twist_desired
         - right.tube
+        - left.posture_desired (optional)
+        - right.posture_desired (optional)
         - grasp_state
         - board_state
         - finger_openings (optional)
@@ -79,6 +81,9 @@ class QPController(LeafSystem):
         {arm}.pose_desired: (7,) [p_W (3) [m], quaternion wxyz (4)] desired TCP pose.
         {arm}.twist_desired: (6,) [omega_W [rad/s], v_W [m/s]] feed-forward TCP twist.
         {arm}.tube: (2,) [rotation radius [rad], position radius [m]].
+        {arm}.posture_desired: (7,) joint reference [rad] of the QP's posture term
+            (``QPParams.k_posture``), optional: unconnected (or not finite), the arm has
+            no posture term.
         grasp_state: (2,) [left holds the board, right holds] (> 0.5: holds).
         board_state: (13,) the board's free-body state [quaternion wxyz, p_W [m],
             w_W, v_W], the station's ``board.state``.
@@ -167,6 +172,9 @@ class QPController(LeafSystem):
             self._pose_ports[arm] = self.DeclareVectorInputPort(f"{arm}.pose_desired", 7)
             self._twist_ports[arm] = self.DeclareVectorInputPort(f"{arm}.twist_desired", 6)
             self._tube_ports[arm] = self.DeclareVectorInputPort(f"{arm}.tube", 2)
+        self._posture_ports = {
+            arm: self.DeclareVectorInputPort(f"{arm}.posture_desired", NUM_JOINTS) for arm in ARMS
+        }
         self._grasp_port = self.DeclareVectorInputPort("grasp_state", 2)
         self._board_port = self.DeclareVectorInputPort("board_state", BOARD_STATE_SIZE)
         self._fingers_port = self.DeclareVectorInputPort("finger_openings", 2)
@@ -351,6 +359,10 @@ class QPController(LeafSystem):
             if self._fingers_port.HasValue(context):
                 w = self._fingers_port.Eval(context)
                 fingers = (float(w[0]), float(w[1]))
+            posture = {
+                arm: port.Eval(context) if port.HasValue(context) else None
+                for arm, port in self._posture_ports.items()
+            }
             result = self._qp.solve(
                 q[:NUM_JOINTS],
                 q[NUM_JOINTS:],
@@ -361,6 +373,7 @@ class QPController(LeafSystem):
                 held,
                 X_WB,
                 finger_openings=fingers,
+                q_posture=posture,
             )
             reason = result.reason
         if result is not None and result.ok:
