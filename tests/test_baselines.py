@@ -137,7 +137,9 @@ def test_combined_task_regrasps_of_the_baselines():
 
 def test_ablation_is_ours_with_random_grasps_and_no_manipulability():
     task = generate_task("combined", 0)
-    params = PlannerParams(candidates=CandidateParams(grasps_per_arm=6, num_q7=8))
+    params = PlannerParams(
+        candidates=CandidateParams(grasps_per_arm=6, num_q7=8), motion_check=False
+    )
     plan = get_planner("ablation")(task, params=params)
     assert validate_plan(plan).ok
     assert plan.planner["name"] == "ablation"

@@ -42,7 +42,11 @@ from bimanual.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_MAP = MapParams(resolution=0.2, num_directions=14, num_rotations=4, num_q7=8)
-OURS = {"params": PlannerParams(map_params=SMALL_MAP, candidates=CandidateParams(num_q7=8))}
+OURS = {
+    "params": PlannerParams(
+        map_params=SMALL_MAP, candidates=CandidateParams(num_q7=8), motion_check=False
+    )
+}
 ONE_HOLE = {"n_holes": 1}
 # Light and short: the default two-arm hold resists it, so its simulation succeeds.
 LIGHT_HOLE = {"n_holes": 1, "duration_s": 0.4, "force_range_N": (5.0, 8.0), "torque_N_m": 0.2}
@@ -80,7 +84,8 @@ def registered(monkeypatch):
 
 
 def planner_kwargs(planners):
-    return {"ours": OURS} if "ours" in planners else {}
+    """Ours and the ablation with the small map and without the motion check."""
+    return {name: OURS for name in ("ours", "ablation") if name in planners}
 
 
 def fast_planners():

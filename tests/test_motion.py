@@ -9,7 +9,15 @@ import pytest
 from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.tasks import BoardSpec, Operation, Task
-from bimanual.planners.motion import MotionCheckParams, MotionController, MotionInfeasible, rollout
+from bimanual.planners.motion import (
+    MotionCheckParams,
+    MotionController,
+    MotionInfeasible,
+    branch_solutions,
+    carry_arrival,
+    keep_branches,
+    rollout,
+)
 from bimanual.planners.ours import certify, make_workcell
 from bimanual.scenario import load_scenario
 from bimanual.simulate import hold_plan
@@ -49,6 +57,60 @@ def test_a_short_carry_is_followed_and_its_joints_end_on_the_goal_pose(setting):
             assert np.abs(seg.q[arm] - plan.initial.q[arm]).max() < 0.3
     for arm in ("left", "right"):
         assert plan.segments[-1].q[arm] == pytest.approx(plan.segments[0].q[arm], abs=1e-12)
+
+
+def test_branch_solutions_are_ik_solutions_nearest_first():
+    q_ref = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.7])
+    X = kinematics.forward_kinematics(q_ref + 0.05)
+    sols = branch_solutions(X, q_ref)
+    assert len(sols) >= 13
+    dist = [np.abs(s - q_ref).max() for s in sols]
+    assert dist == sorted(dist)
+    assert dist[0] < 0.3  # q7 on a 0.1 rad grid
+    for s in sols:
+        assert kinematics.forward_kinematics(s) == pytest.approx(X, abs=1e-9)
+
+
+def test_carry_arrival_follows_the_pose_continuously():
+    """A 5 cm move with a 0.3 rad turn: the predicted joints put the TCP at the goal and
+    stay near the start (no branch change)."""
+    q0 = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.7])
+    X0 = kinematics.forward_kinematics(q0)
+    X1 = X0.copy()
+    X1[:3, 3] += [0.03, -0.02, 0.035]
+    c, s = np.cos(0.3), np.sin(0.3)
+    X1[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ X0[:3, :3]
+    q1 = carry_arrival(X0, X1, q0)
+    assert kinematics.forward_kinematics(q1) == pytest.approx(X1, abs=1e-6)
+    assert np.abs(q1 - q0).max() < 0.5
+
+
+def test_keep_branches_puts_a_carry_goal_on_the_start_branch(setting):
+    """The short carry's plan lists goal joints on another IK branch than the arms start
+    on: the pass replaces them by solutions near the start, certified again, and carries
+    them into the following segments; a second pass changes nothing."""
+    scenario, task, workcell, _ = setting
+    plan = _carry_plan(scenario, task, [0.0, 0.02, 0.035])
+    before = {a: np.array(plan.segments[0].q[a]) for a in ("left", "right")}
+    assert max(np.abs(before[a] - plan.initial.q[a]).max() for a in before) > 0.8
+
+    def cert(config, op):
+        return certify(config, workcell)
+
+    result = keep_branches(plan, workcell.collision, cert)
+    assert {arm for _, arm in result.repaired} == {"left", "right"} and not result.kept
+    for seg in plan.segments:
+        for arm in seg.holding():
+            X = plan.X_WBase[arm] @ kinematics.forward_kinematics(seg.q[arm])
+            assert X == pytest.approx(seg.X_WB @ seg.grasp[arm].X_BG, abs=1e-8)
+            assert np.abs(seg.q[arm] - plan.initial.q[arm]).max() < 0.3
+        assert seg.stability and all(c.u <= 1.0 for c in seg.stability)
+        fresh = certify(seg, workcell)
+        assert seg.stability[0].u == pytest.approx(fresh.u, abs=1e-9)
+    for arm in ("left", "right"):
+        assert plan.segments[-1].q[arm] == pytest.approx(plan.segments[0].q[arm], abs=1e-12)
+    again = keep_branches(plan, workcell.collision, cert)
+    assert not again.repaired and not again.kept
 
 
 def test_a_carry_into_the_obstacle_is_infeasible(setting):

@@ -26,7 +26,7 @@ from bimanual.planners.ours import (
 )
 
 SMALL_MAP = MapParams(resolution=0.15, num_directions=14, num_rotations=4, num_q7=8)
-FAST = PlannerParams(candidates=CandidateParams(grasps_per_arm=6, num_q7=8))
+FAST = PlannerParams(candidates=CandidateParams(grasps_per_arm=6, num_q7=8), motion_check=False)
 
 
 @pytest.fixture(scope="module")

@@ -22,6 +22,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--planner", default="ours", help="planner name (default: ours)")
     p.add_argument("--online", action="store_true", help="operations revealed one at a time")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--no-motion-check", action="store_true",
+                   help="ours, ablation: plan without the motion check (faster; the motions "
+                        "are not played first)")  # fmt: skip
     p.add_argument("--check", type=Path, metavar="PLAN", help="check a plan file and exit")
     add_scenario_args(p)
     p.set_defaults(func=run)
@@ -65,12 +68,13 @@ def run(args) -> int:
         return 1
     if args.task is None or args.output is None:
         raise BimanualError("plan: give TASK.yaml and -o plan.json (or --check PLAN)")
-    from ..planners import get_planner
+    from ..planners import get_planner, planner_call_kwargs
 
     planner = get_planner(args.planner)
+    kwargs = planner_call_kwargs(args.planner, not args.no_motion_check)
     task = load_task(args.task)
     scenario = load_scenario_from_args(args)
-    plan = planner(task, scenario, seed=args.seed, online=args.online)
+    plan = planner(task, scenario, seed=args.seed, online=args.online, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
         "name": args.scenario,

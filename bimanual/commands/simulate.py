@@ -1,6 +1,6 @@
 """``bimanual simulate``: plan a task (or take a plan), simulate it, report its metrics.
 
-    bimanual simulate TASK.yaml [--plan plan.json] [--planner ours] [--seed N]
+    bimanual simulate TASK.yaml [--plan plan.json] [--planner ours] [--seed N] [--no-motion-check]
                       [--meshcat] [--html replay.html] -o metrics.json [--log run.npz]
 
 Without ``--plan`` the task is planned first (``--planner``, ``--seed``). The metrics
@@ -35,6 +35,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--plan", type=Path, default=None, help="plan JSON (default: plan now)")
     p.add_argument("--planner", default="ours", help="planner when no --plan (default: ours)")
     p.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
+    p.add_argument("--no-motion-check", action="store_true",
+                   help="ours, ablation: plan without the motion check (faster; the motions "
+                        "are not played first)")  # fmt: skip
     p.add_argument("--meshcat", action="store_true", help="record the run into Meshcat")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
     p.add_argument("-o", "--output", type=Path, required=True, help="metrics JSON to write")
@@ -79,11 +82,12 @@ def load_or_plan(args, task, scenario):
             raise PlanError(f"{args.plan}: the plan is for another task than {args.task}")
         return plan
     try:
-        from ..planners import get_planner
+        from ..planners import get_planner, planner_call_kwargs
     except ImportError as e:  # the planners package cannot be imported
         raise PlanError(f"no planner available ({e}); give a plan with --plan") from None
     planner = get_planner(args.planner)
-    plan = planner(task, scenario, seed=args.seed)
+    plan = planner(task, scenario, seed=args.seed,
+                   **planner_call_kwargs(args.planner, not args.no_motion_check))  # fmt: skip
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
         "name": args.scenario,

@@ -25,6 +25,25 @@ PLANNERS = {
 }
 
 
+MOTION_CHECKED = ("ours", "ablation")
+"""The planners that take ``PlannerParams.motion_check`` (:mod:`bimanual.planners.ours`)."""
+
+
+def planner_call_kwargs(name: str, motion_check: bool = True) -> dict:
+    """Keyword arguments of planner ``name``'s call for the command line's
+    ``--no-motion-check`` (``motion_check=False``): ``params`` without the motion check for
+    ours and the ablation; a PlannerError for the others (they have none)."""
+    if motion_check:
+        return {}
+    if name not in MOTION_CHECKED:
+        raise PlannerError(
+            f"--no-motion-check applies to {', '.join(MOTION_CHECKED)}, not to {name!r}"
+        )
+    from bimanual.planners.ours import PlannerParams
+
+    return {"params": PlannerParams(motion_check=False)}
+
+
 class PlannerError(BimanualError):
     """An unknown planner, or a planner that cannot plan the task."""
 

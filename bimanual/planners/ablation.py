@@ -7,7 +7,9 @@ drawn at random instead of ranked by the performance map
 stability check, the fewest-regrasp search, the stable intersections and the Multi-Grasp
 Transition Check, is unchanged. The plan records ``planner["params"]["motion"] =
 {"manipulability": False}``, which tells the simulation to leave the manipulability
-term out of its QP controller (motions stay the simulation's: no joint paths).
+term out of its QP controller (motions stay the simulation's: no joint paths), and its
+motion check plays the motions with that controller
+(``MotionCheckParams(manipulability=False)``).
 """
 
 from __future__ import annotations
@@ -45,7 +47,11 @@ def plan_task(
     from bimanual.planners.ours import plan_task as plan_ours
 
     params = PlannerParams() if params is None else params
-    params = replace(params, candidates=replace(params.candidates, ranking="random"))
+    params = replace(
+        params,
+        candidates=replace(params.candidates, ranking="random"),
+        motion=replace(params.motion, manipulability=False),
+    )
     plan = plan_ours(task, scenario, seed=seed, online=online, params=params)
     plan.planner["name"] = NAME
     plan.planner.setdefault("params", {})["motion"] = {"manipulability": False}

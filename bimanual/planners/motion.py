@@ -46,8 +46,9 @@ import numpy as np
 from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.metrics import rotation_from_quat
-from bimanual.core.plan import ARMS, Certificate, Configuration, Plan
+from bimanual.core.plan import ARMS, Certificate, Configuration, Plan, Segment
 from bimanual.systems.grasp_planner import OPEN_OPENING_M
+from bimanual.systems.promp_source import posture_reference
 
 
 class MotionInfeasible(Exception):
@@ -77,6 +78,8 @@ class MotionCheckParams:
         max_failed_ticks: QP ticks of one motion that may fail (the controller holds).
         collision_tolerance_m: how far a collision row may go below zero [m].
         stability_limit: largest utilisation u of a re-certified configuration.
+        manipulability: the QP's manipulability term, as the simulation of the plan will
+            have it (False for the ablation: ``k_manip`` = 0).
     """
 
     paths: object | None = None
@@ -85,6 +88,7 @@ class MotionCheckParams:
     max_failed_ticks: int = 5
     collision_tolerance_m: float = 0.005
     stability_limit: float = 1.0
+    manipulability: bool = True
 
     def __post_init__(self):
         for name in ("max_branch_jump_rad", "collision_tolerance_m", "stability_limit"):
@@ -171,7 +175,9 @@ def rollout(
                 raise MotionInfeasible(k, warning)
             at = dataclasses.replace(timing, motion_s=T)
             paths = segment_paths(plan, timeline, at, promp, opts, motion.offset)
-            q_run = controller.run(plan, seg, prev, paths, T + timeline_options.settle_s, k)
+            q_to = posture_goal(plan, seg, prev)
+            q_run = controller.run(plan, seg, prev, paths, T + timeline_options.settle_s, k, T,
+                                   q_to)  # fmt: skip
             for arm in moving:
                 X_WBase = np.asarray(plan.X_WBase[arm], dtype=float)
                 X_BaseG = np.linalg.inv(X_WBase) @ paths[arm].X[-1]
@@ -223,10 +229,18 @@ class MotionController:
         self.tolerance = (sim.grasp_tolerance_m, sim.grasp_tolerance_rad)
         model = ControllerCollisionModel(collision_model, sim)
         self.X_WBase = {a: np.asarray(model.X_WBase[a], dtype=float) for a in ARMS}
-        self.qp = BimanualQP(sim.qp_params, model)
+        qp_params = sim.qp_params
+        if not params.manipulability:
+            qp_params = dataclasses.replace(qp_params, k_manip=0.0)
+        self.qp = BimanualQP(qp_params, model)
         self.thickness = float(model.board_size[2])
 
-    def run(self, plan: Plan, seg, prev, paths, duration_s: float, k: int) -> dict:
+    def run(self, plan: Plan, seg, prev, paths, duration_s: float, k: int,
+            motion_s: float | None = None, q_to: dict | None = None) -> dict:  # fmt: skip
+        """Runs the segment's motion; ``q_to``: the posture term's goal joints (default the
+        segment's), reached over ``motion_s`` (default the whole duration)."""
+        motion_s = duration_s if motion_s is None else motion_s
+        q_to = seg.q if q_to is None else q_to
         qp = self.qp
         qp.reset()
         held = seg.holding() if seg.kind == "carry" else prev.holding()
@@ -251,7 +265,9 @@ class MotionController:
                 X[:3, :3] = rotation_from_quat(pose[None, 3:])[0]
                 X[:3, 3] = pose[:3]
                 Xd[a], Vd[a], tube[a] = X, V, tb
-            res = qp.solve(q["left"], q["right"], qdot, Xd, Vd, tube, held_by, X_WB, openings)
+            posture = posture_reference(prev.q, q_to, t / motion_s)
+            res = qp.solve(q["left"], q["right"], qdot, Xd, Vd, tube, held_by, X_WB, openings,
+                           q_posture=posture)  # fmt: skip
             if not res.ok:
                 failed += 1
             worst = min(worst, res.min_distance)
@@ -281,3 +297,203 @@ class MotionController:
                 k, f"segment {k} ({seg.kind}): a collision row reaches {1e3 * worst:.1f} mm"
             )
         return q
+
+
+@dataclass(frozen=True)
+class BranchRepairs:
+    """What :func:`keep_branches` did.
+
+    Attributes:
+        repaired: (segment, arm) of the carries whose goal joint positions it replaced.
+        kept: (segment, arm, why) of those it left as planned.
+    """
+
+    repaired: list[tuple[int, str]]
+    kept: list[tuple[int, str, str]]
+
+
+def keep_branches(
+    plan: Plan,
+    collision_model: WorkcellCollisionModel,
+    certify: Callable[[Configuration, str | None], Certificate],
+    *,
+    max_jump_rad: float = 0.05,
+    collision_margin_m: float = 0.0,
+    stability_limit: float = 1.0,
+    max_trials: int = 20,
+) -> BranchRepairs:
+    """Keeps each arm on the IK branch it is on through the plan's carries, in place.
+
+    A planner picks each configuration's joint positions by themselves (the best IK
+    solution of the pose), so the goal of a carry (the same grasps, a new board pose) can
+    lie on another branch of the arm's IK than the one it starts on, a few radians away in
+    joint space. An arm that tracks the carry's TCP path continuously cannot get there
+    (its self-motion is one-dimensional): it arrives, if at all, near where
+    differential IK along the carry takes it from where it starts (:func:`carry_arrival`).
+    This pass replaces each holding arm's joint positions at a carry's end by the IK
+    solution of the goal pose nearest to that arrival (:func:`branch_solutions`, the
+    first ``max_trials`` tried in order) that passes the checks below, and carries them
+    into the following segments in which the arm does not move. A solution replaces the
+    plan's when
+
+    - the solution differs from the planned one by more than ``max_jump_rad`` (max norm),
+    - every configuration it enters is free of collisions (``collision_margin_m``), and
+    - every hold it enters stays stable: the carry's and the following ones at the same
+      board pose are re-certified (``certify(config, operation_id)``, None for gravity
+      alone) and must have u <= ``stability_limit``;
+
+    otherwise the plan's joint positions stay (the carry then asks the arm for a change
+    of branch, which :func:`rollout` or the simulation will show).
+
+    Segments with a joint ``path`` are left alone (their planner fixed the joints).
+
+    Returns:
+        :class:`BranchRepairs`.
+    """
+
+    repaired: list[tuple[int, str]] = []
+    kept: list[tuple[int, str, str]] = []
+    segs = plan.segments
+    planned_prev = plan.initial
+    prev_X_WB = plan.initial.X_WB
+    actual_prev = {a: np.asarray(plan.initial.q[a], dtype=float) for a in ARMS}
+    for k, seg in enumerate(segs):
+        planned_q = {a: np.asarray(seg.q[a], dtype=float) for a in ARMS}
+        # Arms that do not move in the plan stay where they actually are.
+        q = {
+            a: actual_prev[a].copy() if np.allclose(planned_q[a], planned_prev.q[a], atol=1e-9)
+            else planned_q[a].copy()
+            for a in ARMS
+        }  # fmt: skip
+        if seg.kind == "carry" and seg.path is None:
+            for a in seg.holding():
+                X_BaseG = (np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
+                           @ np.asarray(seg.X_WB, dtype=float) @ seg.grasp[a].X_BG)  # fmt: skip
+                why = ""
+                X_BaseG0 = (np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
+                            @ np.asarray(prev_X_WB, dtype=float) @ seg.grasp[a].X_BG)  # fmt: skip
+                q_pred = carry_arrival(X_BaseG0, X_BaseG, actual_prev[a])
+                for q_c in branch_solutions(X_BaseG, q_pred)[:max_trials]:
+                    if float(np.max(np.abs(q_c - planned_q[a]))) <= max_jump_rad:
+                        why = ""
+                        break  # the plan's joints are on the branch already
+                    trial = dict(q)
+                    trial[a] = q_c
+                    why = _branch_trial(segs, k, a, trial, collision_model, certify,
+                                        collision_margin_m, stability_limit)  # fmt: skip
+                    if not why:
+                        q[a] = q_c
+                        repaired.append((k, a))
+                        break
+                if why:
+                    kept.append((k, a, why))
+        changed = any(not np.allclose(q[a], planned_q[a], atol=1e-12) for a in ARMS)
+        if changed:
+            seg.q = q
+            if seg.holding():
+                seg.stability = _certificates(seg, certify)
+        planned_prev = Configuration(seg.X_WB, seg.grasp, planned_q)
+        prev_X_WB = seg.X_WB
+        actual_prev = {a: np.asarray(q[a], dtype=float) for a in ARMS}
+    return BranchRepairs(repaired, kept)
+
+
+def posture_goal(plan: Plan, seg, prev) -> dict:
+    """The joints {arm: (7,)} [rad] the QP's posture term aims a segment's motion at: for
+    each holder of a carry, the IK solution of its goal pose nearest to where
+    :func:`carry_arrival` predicts the arm ends (the plan's own solution may lie on
+    another branch); otherwise the segment's joints."""
+    q_to = {a: np.asarray(seg.q[a], dtype=float) for a in ARMS}
+    if seg.kind != "carry":
+        return q_to
+    for a in seg.holding():
+        inv = np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
+        X0 = inv @ np.asarray(prev.X_WB, dtype=float) @ seg.grasp[a].X_BG
+        X1 = inv @ np.asarray(seg.X_WB, dtype=float) @ seg.grasp[a].X_BG
+        sols = branch_solutions(X1, carry_arrival(X0, X1, np.asarray(prev.q[a], dtype=float)))
+        if sols:
+            q_to[a] = sols[0]
+    return q_to
+
+
+def carry_arrival(
+    X_BaseG_start: np.ndarray, X_BaseG_goal: np.ndarray, q_start: np.ndarray, steps: int = 40
+) -> np.ndarray:
+    """Where an arm's joints (7,) [rad] end when its TCP moves from X_BaseG_start (where
+    q_start puts it) to X_BaseG_goal (arm base frame), predicted by damped least-squares
+    differential IK (the QP's damping) along the straight path: the position linearly,
+    the rotation about one fixed axis, the shorter way (as a carried board turns,
+    :mod:`bimanual.systems.promp_source`), the joints clipped to their limits."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from bimanual.core.panda import Q_MAX, Q_MIN
+
+    R = Rotation.from_matrix(np.stack((X_BaseG_start[:3, :3], X_BaseG_goal[:3, :3])))
+    slerp = Slerp([0.0, 1.0], R)
+    s = np.linspace(0.0, 1.0, steps + 1)[1:]
+    Rs = slerp(s).as_matrix()
+    ps = (1.0 - s)[:, None] * X_BaseG_start[:3, 3] + s[:, None] * X_BaseG_goal[:3, 3]
+    q = np.asarray(q_start, dtype=float).copy()
+    damping = 1e-3 * np.eye(6)
+    steps_at_goal = 10  # then at the goal until the error is below 1e-10
+    for i in range(len(s) + steps_at_goal):
+        j = min(i, len(s) - 1)
+        X, J = kinematics.pose_and_jacobian(q)
+        e = np.r_[Rotation.from_matrix(Rs[j] @ X[:3, :3].T).as_rotvec(), ps[j] - X[:3, 3]]
+        if j == len(s) - 1 and np.abs(e).max() < 1e-10:
+            break
+        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, e), Q_MIN, Q_MAX)
+    return q
+
+
+def branch_solutions(
+    X_BaseG: np.ndarray, q_ref: np.ndarray, q7_span_rad: float = 0.6, num_q7: int = 13
+) -> list[np.ndarray]:
+    """IK solutions (7,) [rad] of the TCP pose X_BaseG (arm base frame) within the joint
+    limits at q7 within ``q7_span_rad`` of q_ref's (``num_q7`` values, all four branches
+    each), nearest to q_ref first (max norm)."""
+    from bimanual.core.panda import Q_MAX, Q_MIN
+
+    q_ref = np.asarray(q_ref, dtype=float)
+    q7 = np.clip(q_ref[6] + np.linspace(-q7_span_rad, q7_span_rad, num_q7), Q_MIN[6], Q_MAX[6])
+    sols = [
+        np.asarray(kinematics.inverse_kinematics(X_BaseG, float(v), q_ref[0])).reshape(-1, 7)
+        for v in np.unique(q7)
+    ]
+    S = np.concatenate(sols)
+    ok = np.isfinite(S).all(axis=1) & (S >= Q_MIN).all(axis=1) & (S <= Q_MAX).all(axis=1)
+    S = S[ok]
+    order = np.argsort(np.abs(S - q_ref).max(axis=1), kind="stable")
+    return [S[i] for i in order]
+
+
+def _certificates(seg, certify) -> list[Certificate]:
+    ops = list(seg.operations) if seg.kind == "operate" else []
+    return [certify(seg, op) for op in ops] if ops else [certify(seg, None)]
+
+
+def _branch_trial(segs, k, arm, q, collision_model, certify, margin, limit) -> str:
+    """Why arm's joints q[arm] at segment k's end cannot replace the plan's (checked
+    through the following segments in which it does not move), or ""."""
+    planned_arm = np.asarray(segs[k].q[arm], dtype=float)
+    j = k
+    while j < len(segs):
+        seg = segs[j]
+        if j > k and not np.allclose(np.asarray(seg.q[arm], dtype=float), planned_arm, atol=1e-9):
+            break
+        if j > k and seg.kind == "carry":
+            break  # the next carry re-plans the arm from here
+        config = Configuration(seg.X_WB, dict(seg.grasp), {a: (q[a] if a == arm else
+                               np.asarray(seg.q[a], dtype=float)) for a in ARMS})  # fmt: skip
+        held = config.holding()
+        openings = [float(collision_model.board_size[2]) if a in held else OPEN_OPENING_M
+                    for a in ARMS]  # fmt: skip
+        if collision_model.in_collision(config.q["left"], config.q["right"], config.X_WB,
+                                        held, tuple(openings), margin=margin):  # fmt: skip
+            return f"segment {j}: the {arm} arm collides there"
+        if held:
+            for cert in _certificates(Segment(**{**vars(seg), "q": config.q}), certify):
+                if not cert.u <= limit:
+                    return f"segment {j}: the hold is not stable there (u = {cert.u:.3f})"
+        j += 1
+    return ""

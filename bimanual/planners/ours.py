@@ -161,6 +161,14 @@ class PlannerParams:
         motion: the motion check's parameters.
         intermediate_attempts: intermediates tried per regrasp when the motion check
             rejects them (each next one searched away from those rejected).
+        motion_check_budget_s: planning time [s] after which a motion check that keeps
+            rejecting moves is given up: the search goes on without it (the moves it
+            rejected stay excluded), the plan is not motion-checked and says so
+            (``stats["motion_checked"]``, ``stats["motion_check_fallback"]``).
+        keep_branches: keep each arm on its IK branch through the plan's carries
+            (:func:`bimanual.planners.motion.keep_branches`: a carry's goal joint
+            positions become the goal pose's IK solution nearest to where the arm starts,
+            where that is collision-free and stable).
     """
 
     candidates: CandidateParams = field(default_factory=CandidateParams)
@@ -175,9 +183,11 @@ class PlannerParams:
     reach_speed_m_s: float = 0.15
     min_motion_s: float = 1.5
     gripper_s: float = 0.5
-    motion_check: bool = False
+    motion_check: bool = True
     motion: MotionCheckParams = field(default_factory=MotionCheckParams)
     intermediate_attempts: int = 4
+    motion_check_budget_s: float = 180.0
+    keep_branches: bool = True
 
     def __post_init__(self):
         if self.max_replans < 0 or self.table_seeds < 1 or self.table_yaws < 1:
@@ -186,6 +196,8 @@ class PlannerParams:
             )
         if self.intermediate_attempts < 1:
             raise PlannerError("PlannerParams: intermediate_attempts must be >= 1")
+        if not self.motion_check_budget_s >= 0:
+            raise PlannerError("PlannerParams: motion_check_budget_s must be >= 0")
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -928,6 +940,7 @@ def plan_task(
     t_search = time.perf_counter() - t
     t_inter = 0.0
     motion_rejections: list[str] = []
+    fallback = ""
     check = None
     if params.motion_check:
         from bimanual.planners.motion import MotionController, rollout
@@ -974,6 +987,12 @@ def plan_task(
                 h = failed[0]
                 layers.ban(h, pos[h - 1] if h else 0, pos[h])
                 motion_rejections.append(f"{ops[h].id}: {failed[1]}")
+                if check is not None and time.perf_counter() - t0 > params.motion_check_budget_s:
+                    check = None  # plan on without it (the moves it rejected stay banned)
+                    fallback = (
+                        f"the motion check found no plan within {params.motion_check_budget_s:g} s "
+                        f"({len(motion_rejections)} rejections); the plan is not motion-checked"
+                    )
             else:
                 # The oracle accepted a transition whose search then failed (not
                 # expected: the search starts from the oracle's feasible poses).
@@ -1002,6 +1021,19 @@ def plan_task(
             "params": params.to_json(),
         },  # fmt: skip
     )
+    branch_repairs = 0
+    if params.keep_branches and check is None:
+        from bimanual.planners.motion import keep_branches
+
+        t = time.perf_counter()
+        by_id = {op.id: op for op in ops}
+        repairs = keep_branches(
+            plan, workcell.collision,
+            lambda c, op: certify(c, workcell, None if op is None else by_id[op]),
+            collision_margin_m=params.candidates.collision_margin_m,
+        )  # fmt: skip
+        branch_repairs = len(repairs.repaired)
+        planning_time += time.perf_counter() - t
     gid = ["" if g < 0 else cs.grasps[g].id for g in range(-1, len(cs.grasps))]
     pruned = {
         "holders": sorted([arm, gid[g + 1]] for arm, g in oracle.dead_holders),
@@ -1026,6 +1058,9 @@ def plan_task(
         "candidates": cs.counts,
         "replans": layers.solves - 1,
         "motion_rejections": motion_rejections,
+        "motion_checked": check is not None,
+        "motion_check_fallback": fallback,
+        "branch_repairs": branch_repairs,
         "oracle_tables": len(oracle.tables),
         "regrasps_decided": oracle.checked(),
         "pruned": pruned,
