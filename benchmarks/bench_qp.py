@@ -127,24 +127,34 @@ VARIANTS = {
     "compiled rows, OSQP + refinement": {"solver": "osqp"},
     "numpy rows, active set": {"compiled": False},
     "numpy rows, OSQP + refinement (before)": {"compiled": False, "solver": "osqp"},
+    "compiled rows, active set, posture term": {"_posture": True},
 }
+"""Variants: QPParams keywords; ``_posture``: ticks with a posture reference for both arms
+(the simulation's ticks have one: the trajectory source's ``posture_desired``)."""
 DEFAULT, BEFORE = "compiled rows, active set (default)", "numpy rows, OSQP + refinement (before)"
 
 
-def run_inputs(qp: BimanualQP, inputs) -> list:
+def run_inputs(qp: BimanualQP, inputs, posture: bool = False) -> list:
+    """The ticks of ``inputs``; with ``posture`` each with a posture reference 0.1 rad from
+    its joints."""
     qp.reset()
+    if posture:
+        return [qp.solve(*a, q_posture=(a[0] + 0.1, a[1] - 0.1)) for a in inputs]
     return [qp.solve(*a) for a in inputs]
 
 
 def compare_variants(model, inputs, repeats: int) -> dict:
     """Each variant's best round (smallest median tick) over the same inputs, the variants
     interleaved round by round."""
-    qps = {label: BimanualQP(QPParams(**kw), model) for label, kw in VARIANTS.items()}
+    qps = {
+        label: BimanualQP(QPParams(**{k: v for k, v in kw.items() if k != "_posture"}), model)
+        for label, kw in VARIANTS.items()
+    }
     best = {}
     for _ in range(repeats):
         for label, qp in qps.items():
             before = qp._tracker.refreshes
-            results = run_inputs(qp, inputs)
+            results = run_inputs(qp, inputs, VARIANTS[label].get("_posture", False))
             stats = tick_stats(results)
             stats["tracker_refreshes"] = qp._tracker.refreshes - before
             if (

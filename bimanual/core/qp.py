@@ -1027,30 +1027,38 @@ class BimanualQP:
         b; returns its constant."""
         p = self.params
         if isinstance(q_posture, Mapping):
-            refs = [q_posture.get(arm) for arm in ARMS]
+            refs = (q_posture.get("left"), q_posture.get("right"))
         else:
-            refs = list(q_posture)
+            refs = tuple(q_posture)
             if len(refs) != 2:
                 raise QPError("q_posture must be a (left, right) pair or a dict by arm")
-        c = 0.0
+        active = []
+        R = np.empty((2, NUM_JOINTS))
         for a, ref in enumerate(refs):
             if ref is None:
                 continue
             ref = np.asarray(ref, dtype=float)
             if ref.shape != (NUM_JOINTS,):
                 raise QPError(f"q_posture[{ARMS[a]}] must have shape (7,), got {ref.shape}")
-            if not np.isfinite(ref).all():
-                continue
-            v = np.clip(p.posture_gain * (ref - q[a]), -p.posture_speed_max, p.posture_speed_max)
-            J = self._J[a]
-            N = _EYE7 - J.T @ np.linalg.solve(J @ J.T + _POSTURE_DAMPING, J)
-            P = N.T @ N
+            if np.isfinite(ref).all():
+                R[a] = ref
+                active.append(a)
+        if not active:
+            return 0.0
+        idx = active[0] if len(active) == 1 else slice(None)
+        J = self._J[idx]
+        v = np.clip(p.posture_gain * (R[idx] - q[idx]), -p.posture_speed_max, p.posture_speed_max)
+        N = _EYE7 - np.swapaxes(J, -1, -2) @ np.linalg.solve(J @ np.swapaxes(J, -1, -2)
+                                                              + _POSTURE_DAMPING, J)  # fmt: skip
+        P = N @ N  # N is symmetric
+        Pv = (P @ v[..., None])[..., 0]
+        k2 = 2.0 * p.k_posture
+        for i, a in enumerate(active):
+            Pa, Pva = (P, Pv) if len(active) == 1 else (P[i], Pv[i])
             cols = slice(NUM_JOINTS * a, NUM_JOINTS * (a + 1))
-            self._Q[cols, cols] += 2.0 * p.k_posture * P
-            Pv = P @ v
-            self._b[cols] -= 2.0 * p.k_posture * Pv
-            c += p.k_posture * float(v @ Pv)
-        return c
+            self._Q[cols, cols] += k2 * Pa
+            self._b[cols] -= k2 * Pva
+        return p.k_posture * float(np.sum(v * Pv))
 
     def _held(self, held_by) -> tuple[str, ...]:
         if held_by is None:
