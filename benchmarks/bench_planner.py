@@ -1,7 +1,8 @@
 """Planning time of our planner on the generated tasks (default: paper Task 3, combined:
 3 cuts + 2 drills).
 
-For each seed, generates the task, plans it with the default parameters and the default
+For each seed, generates the task, plans it with the default parameters but without the
+motion check (``PlannerParams(motion_check=False)``: the search alone) and the default
 performance map loaded from its cache (built first if missing; not timed), checks the
 plan with :func:`bimanual.core.validate.validate_plan`, and reports the planning time
 (``plan.stats["planning_time_s"]``) and its parts: candidates (with the stability

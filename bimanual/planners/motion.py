@@ -29,10 +29,15 @@ functions (:func:`bimanual.systems.promp_source.segment_motion`, ``motion_time``
   unstable is infeasible too).
 
 The planner (:mod:`bimanual.planners.ours`) calls it after each transition it builds when
-``PlannerParams.motion_check`` is set (off by default: it multiplies the planning time,
-33 s instead of 1.7 s on combined seed 0, and does not find a plan for every task; see
-the README), tries other intermediates
-away from a rejected one, and otherwise searches again without the rejected move.
+``PlannerParams.motion_check`` is set (the default; it multiplies the planning time,
+about 50 s instead of 2 s on combined seed 0, and is given up after
+``motion_check_budget_s``; see the README), tries other intermediates away from a
+rejected one, and otherwise searches again without the rejected move.
+
+The QP's posture term is aimed along each motion at :func:`posture_goal` (for a carry,
+the goal pose's IK solution nearest to :func:`carry_arrival`, where the arm following
+the carry from its joints ends). :func:`keep_branches` applies the same prediction to a
+plan that was not motion-checked, once it is made.
 """
 
 from __future__ import annotations
