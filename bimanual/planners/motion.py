@@ -31,7 +31,7 @@ functions (:func:`bimanual.systems.promp_source.segment_motion`, ``motion_time``
 The planner (:mod:`bimanual.planners.ours`) calls it after each transition it builds when
 ``PlannerParams.motion_check`` is set (the default; it multiplies the planning time,
 about 50 s instead of 2 s on combined seed 0, and is given up after
-``motion_check_budget_s``; see the README), tries other intermediates away from a
+``motion_check_budget`` rejections; see the README), tries other intermediates away from a
 rejected one, and otherwise searches again without the rejected move.
 
 The QP's posture term is aimed along each motion at :func:`posture_goal` (for a carry,

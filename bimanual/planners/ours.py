@@ -161,9 +161,10 @@ class PlannerParams:
         motion: the motion check's parameters.
         intermediate_attempts: intermediates tried per regrasp when the motion check
             rejects them (each next one searched away from those rejected).
-        motion_check_budget_s: planning time [s] after which a motion check that keeps
-            rejecting moves is given up: the search goes on without it (the moves it
-            rejected stay excluded), the plan is not motion-checked and says so
+        motion_check_budget: rejected moves after which the motion check is given up
+            (a count, not a time, so that a seed gives the same plan on any machine; about
+            8 s of planning each): the search goes on without it (the moves it rejected
+            stay excluded), the plan is not motion-checked and says so
             (``stats["motion_checked"]``, ``stats["motion_check_fallback"]``).
         keep_branches: keep each arm on its IK branch through the plan's carries
             (:func:`bimanual.planners.motion.keep_branches`: a carry's goal joint
@@ -186,7 +187,7 @@ class PlannerParams:
     motion_check: bool = True
     motion: MotionCheckParams = field(default_factory=MotionCheckParams)
     intermediate_attempts: int = 4
-    motion_check_budget_s: float = 180.0
+    motion_check_budget: int = 24
     keep_branches: bool = True
 
     def __post_init__(self):
@@ -196,8 +197,8 @@ class PlannerParams:
             )
         if self.intermediate_attempts < 1:
             raise PlannerError("PlannerParams: intermediate_attempts must be >= 1")
-        if not self.motion_check_budget_s >= 0:
-            raise PlannerError("PlannerParams: motion_check_budget_s must be >= 0")
+        if self.motion_check_budget < 0:
+            raise PlannerError("PlannerParams: motion_check_budget must be >= 0")
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -987,11 +988,11 @@ def plan_task(
                 h = failed[0]
                 layers.ban(h, pos[h - 1] if h else 0, pos[h])
                 motion_rejections.append(f"{ops[h].id}: {failed[1]}")
-                if check is not None and time.perf_counter() - t0 > params.motion_check_budget_s:
+                if check is not None and len(motion_rejections) >= params.motion_check_budget:
                     check = None  # plan on without it (the moves it rejected stay banned)
                     fallback = (
-                        f"the motion check found no plan within {params.motion_check_budget_s:g} s "
-                        f"({len(motion_rejections)} rejections); the plan is not motion-checked"
+                        f"the motion check rejected {len(motion_rejections)} moves without "
+                        "finding a plan; the plan is not motion-checked"
                     )
             else:
                 # The oracle accepted a transition whose search then failed (not
