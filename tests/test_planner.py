@@ -253,3 +253,18 @@ def test_cli_check_reports_a_tampered_plan(pmap, tmp_path):
     proc = _cli("plan", "--check", str(bad))
     assert proc.returncode == 1
     assert "segment 0" in proc.stdout
+
+
+@pytest.mark.slow
+def test_motion_check_is_given_up_after_its_budget_and_the_plan_says_so():
+    """With a budget of no rejected move, the first rejection ends the motion check: the
+    search goes on without it, the plan is valid, and its stats say it is not checked
+    (and that keep_branches ran instead)."""
+    task = generate_task("drilling", 1)
+    small = replace(FAST, motion_check=True)
+    plan = plan_task(task, seed=1, params=replace(small, motion_check_budget=0))
+    assert validate_plan(plan).ok, validate_plan(plan).problems
+    assert plan.stats["motion_checked"] is False
+    assert "not motion-checked" in plan.stats["motion_check_fallback"]
+    assert len(plan.stats["motion_rejections"]) == 1
+    assert "branch_repairs" in plan.stats

@@ -14,6 +14,7 @@ from test_grasp_planner import regrasp_plan
 
 from bimanual.cli import main
 from bimanual.core import metrics as M
+from bimanual.core.plan import Plan
 from bimanual.core.statics import gravity_wrench, shift_matrix
 from bimanual.core.tasks import BoardSpec, Operation, Task, save_task
 from bimanual.scenario import load_scenario
@@ -223,11 +224,14 @@ def test_simulate_command_writes_metrics_and_log(short_files, capsys):
 
 def test_simulate_command_plans_when_no_plan_is_given(short_files):
     task_path, _, tmp = short_files
-    out = tmp / "planned.json"
-    assert main(["simulate", str(task_path), "-o", str(out), "--no-progress"]) == 0
+    out, plan_out = tmp / "planned.json", tmp / "made.json"
+    argv = ["simulate", str(task_path), "-o", str(out), "--plan-out", str(plan_out)]
+    assert main([*argv, "--no-progress"]) == 0
     data = json.loads(out.read_text())
     assert data["planner"] == "ours" and data["plan"] is None
     assert data["execution_time_s"] is not None and data["planning_time_s"] > 0
+    assert data["success"] is True, data["reason"]
+    assert Plan.load(plan_out).stats["motion_checked"] is True  # the default checks
 
 
 def test_simulate_command_rejects_bad_input(short_files, scenario):

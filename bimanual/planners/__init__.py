@@ -54,12 +54,15 @@ class NoPlanError(PlannerError):
     Attributes:
         operation: the id of the operation that fails (or None).
         best_u: the lowest utilisation found for it (inf if none was checked).
+        motion_rejections: the motion check's rejections when they left the search
+            without a plan (our planner then plans again without the check), else None.
     """
 
     def __init__(self, message: str, operation: str | None = None, best_u: float = float("inf")):
         super().__init__(message)
         self.operation = operation
         self.best_u = best_u
+        self.motion_rejections: list[str] | None = None
 
 
 def raise_if_unresisted(cs, operations) -> None:

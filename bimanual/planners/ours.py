@@ -889,6 +889,12 @@ def plan_task(
 ) -> Plan:
     """Plans ``task`` (see the module docstring).
 
+    With the motion check, a search that its rejections leave without any path (or
+    without one within ``max_replans`` searches) is not the end: the task is planned again
+    without the check, and the plan says so (``stats["motion_checked"]`` false, the
+    reason in ``stats["motion_check_fallback"]``, the first attempt's rejections in
+    ``stats["motion_rejections"]`` and its time in ``stats["planning_time_s"]``).
+
     Args:
         task: the operations.
         scenario: the workcell (default: the shipped scenario ``Default``).
@@ -902,6 +908,42 @@ def plan_task(
         NoPlanError: an operation that no candidate resists (names it and the best
             utilisation), or one that no transition the oracle accepts reaches.
     """
+    params = PlannerParams() if params is None else params
+    kwargs = dict(seed=seed, online=online, performance_map=performance_map, name=name)
+    if not params.motion_check:
+        return _plan_task(task, scenario, params=params, **kwargs)
+    t0 = time.perf_counter()
+    try:
+        return _plan_task(task, scenario, params=params, **kwargs)
+    except NoPlanError as e:
+        if e.motion_rejections is None:  # not the motion check's doing
+            raise
+        failure = e
+    first_s = time.perf_counter() - t0
+    plan = _plan_task(task, scenario, params=replace(params, motion_check=False), **kwargs)
+    plan.stats["planning_time_s"] += first_s
+    plan.stats["motion_rejections"] = failure.motion_rejections
+    plan.stats["motion_check_fallback"] = (
+        f"with the motion check's {len(failure.motion_rejections)} rejected moves excluded, "
+        f"no plan was found ({failure}); planned again without the check: the plan is not "
+        "motion-checked"
+    )
+    plan.planner["params"] = params.to_json()
+    return plan
+
+
+def _plan_task(
+    task: Task,
+    scenario=None,
+    *,
+    seed: int = 0,
+    online: bool = False,
+    params: PlannerParams,
+    performance_map=None,
+    name: str = "ours",
+) -> Plan:
+    """:func:`plan_task` without the fallback; a NoPlanError that the motion check's
+    rejections caused carries them in ``motion_rejections``."""
     from bimanual.core.intersections import HoldContext, IntersectionParams
     from bimanual.core.performance_map import load_or_build_map, map_cache_path
 
@@ -960,11 +1002,13 @@ def plan_task(
         try:
             pos = layers.greedy(oracle) if online else layers.solve(oracle)
         except _Unreachable as e:
-            raise NoPlanError(
+            err = NoPlanError(
                 f"operation {ops[e.column].id!r}: no transition to a stable configuration "
                 "found (no one-arm intermediate for any regrasp into it)",
                 ops[e.column].id,
-            ) from None
+            )
+            err.motion_rejections = motion_rejections if motion_rejections else None
+            raise err from None
         # Decide the path's undecided transitions; search again if one is infeasible.
         i, infeasible = 0, []
         for h, j in enumerate(pos):
@@ -1001,11 +1045,13 @@ def plan_task(
         if layers.solves > params.max_replans:
             h = infeasible[0] if infeasible else failed[0]
             why = f" (last: {failed[1]})" if failed is not None else ""
-            raise NoPlanError(
+            err = NoPlanError(
                 f"operation {ops[h].id!r}: no transition to a stable configuration found "
                 f"within {params.max_replans} searches{why}",
                 ops[h].id,
             )
+            err.motion_rejections = motion_rejections if motion_rejections else None
+            raise err
     planning_time = time.perf_counter() - t0
     plan = Plan(
         task=task,
