@@ -21,6 +21,13 @@ Pipeline (:func:`plan_task`):
    intermediates in an order the oracle found feasible.
 5. Every configuration gets its stability certificate(s), and segments their durations:
    a motion takes ``max(min_motion_s, distance / speed)``; fingers ``gripper_s``.
+6. The motion check (``PlannerParams.motion_check``, on by default;
+   :mod:`bimanual.planners.motion`): each transition is played with the simulation's own
+   paths and QP controller as it is built; a motion that does not arrive excludes the
+   move and the search goes on; the plan keeps the joints the arms arrive with. After
+   ``motion_check_budget`` rejections, or when they leave no path, planning goes on
+   without it (the plan's stats say so), and the finished plan's carries are put on the
+   arms' IK branches instead (:func:`bimanual.planners.motion.keep_branches`).
 
 The search
 ----------
