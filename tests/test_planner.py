@@ -237,6 +237,8 @@ def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path):
     assert proc.returncode == 2 and "operation 'x'" in proc.stderr
     proc = _cli("plan", "--check", str(bad))
     assert proc.returncode == 2 and "not valid JSON" in proc.stderr
+    proc = _cli("plan", str(task), "--planner", "greedy", "--no-motion-check", "-o", str(out))
+    assert proc.returncode == 2 and "--no-motion-check applies to ours" in proc.stderr
     assert not out.exists()
 
 
