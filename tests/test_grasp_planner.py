@@ -39,6 +39,26 @@ def _task() -> Task:
     return Task(BoardSpec(), None, ops)
 
 
+def certificate(X_WB, grasps, q, X_WBase, mass_kg, op=None) -> Certificate:
+    """The stability certificate of the arms that hold (``grasps[arm]`` not None) at board
+    pose X_WB and joints q, under gravity and the operation ``op`` (None: gravity alone)."""
+    arms = [a for a in ARMS if grasps[a] is not None]
+    r = check_stability(
+        X_WB,
+        [grasps[a] for a in arms],
+        [q[a] for a in arms],
+        [X_WBase[a] for a in arms],
+        mass_kg,
+        None if op is None else op.wrench_B(),
+    )
+    return Certificate(
+        None if op is None else op.id,
+        r.u,
+        {a: (r.w_G[arms.index(a)] if a in arms else None) for a in ARMS},
+        {a: (r.tau[arms.index(a)] if a in arms else None) for a in ARMS},
+    )
+
+
 def regrasp_plan(with_op_certificates: bool = True) -> Plan:
     """Two-arm hold; the right arm lets go, reaches and takes another grasp; both operations;
     a two-arm carry to a raised pose. Certificates from the stability LP."""
@@ -59,21 +79,7 @@ def regrasp_plan(with_op_certificates: bool = True) -> Plan:
         return q
 
     def cert(X_WB, grasps, q, op=None):
-        arms = [a for a in ARMS if grasps[a] is not None]
-        r = check_stability(
-            X_WB,
-            [grasps[a] for a in arms],
-            [q[a] for a in arms],
-            [X_WBase[a] for a in arms],
-            task.board.mass_kg,
-            None if op is None else op.wrench_B(),
-        )
-        return Certificate(
-            None if op is None else op.id,
-            r.u,
-            {a: (r.w_G[arms.index(a)] if a in arms else None) for a in ARMS},
-            {a: (r.tau[arms.index(a)] if a in arms else None) for a in ARMS},
-        )
+        return certificate(X_WB, grasps, q, X_WBase, task.board.mass_kg, op)
 
     def config(X_WB, grasps, q, kind=None, ops=(), duration=0.0, op_certs=False):
         held = {a: (None if g is None else ArmGrasp(g.id, g.X_BG)) for a, g in grasps.items()}

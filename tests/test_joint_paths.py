@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
+from test_grasp_planner import certificate
 
 from bimanual.core import kinematics, panda
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.demonstrations import minimum_jerk
 from bimanual.core.grasps import GripperModel, edge_grasp
-from bimanual.core.plan import ARMS, ArmGrasp, Certificate, Configuration, Plan, Segment
+from bimanual.core.plan import ARMS, ArmGrasp, Configuration, Plan, Segment
 from bimanual.core.qp import QPParams
 from bimanual.core.rrt import newton_ik
-from bimanual.core.stability import check_stability
 from bimanual.core.tasks import BoardSpec, Operation, Task
 from bimanual.scenario import load_scenario
 from bimanual.simulate import (
@@ -125,21 +125,7 @@ def reach_plan(scenario, *, approach_m: float = 0.05) -> Plan:
     path = {"t": t, "q_left": np.repeat(q_left[None], len(t), axis=0), "q_right": q_right}
 
     def cert(grasps, q, op=None):
-        arms = [a for a in ARMS if grasps[a] is not None]
-        r = check_stability(
-            X_WB,
-            [grasps[a] for a in arms],
-            [q[a] for a in arms],
-            [X_WBase[a] for a in arms],
-            task.board.mass_kg,
-            None if op is None else op.wrench_B(),
-        )
-        return Certificate(
-            None if op is None else op.id,
-            r.u,
-            {a: (r.w_G[arms.index(a)] if a in arms else None) for a in ARMS},
-            {a: (r.tau[arms.index(a)] if a in arms else None) for a in ARMS},
-        )
+        return certificate(X_WB, grasps, q, X_WBase, task.board.mass_kg, op)
 
     alone = {"left": g_left, "right": None}
     both = {"left": g_left, "right": g_right1}

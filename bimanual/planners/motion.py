@@ -51,7 +51,7 @@ import numpy as np
 from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.metrics import rotation_from_quat
-from bimanual.core.plan import ARMS, Certificate, Configuration, Plan, Segment
+from bimanual.core.plan import ARMS, Certificate, Configuration, Plan
 from bimanual.systems.grasp_planner import OPEN_OPENING_M
 from bimanual.systems.promp_source import posture_reference
 
@@ -359,26 +359,22 @@ def keep_branches(
     repaired: list[tuple[int, str]] = []
     kept: list[tuple[int, str, str]] = []
     segs = plan.segments
-    planned_prev = plan.initial
+    planned_prev_q = plan.initial.q
     prev_X_WB = plan.initial.X_WB
     actual_prev = {a: np.asarray(plan.initial.q[a], dtype=float) for a in ARMS}
     for k, seg in enumerate(segs):
         planned_q = {a: np.asarray(seg.q[a], dtype=float) for a in ARMS}
         # Arms that do not move in the plan stay where they actually are.
         q = {
-            a: actual_prev[a].copy() if np.allclose(planned_q[a], planned_prev.q[a], atol=1e-9)
+            a: actual_prev[a].copy() if np.allclose(planned_q[a], planned_prev_q[a], atol=1e-9)
             else planned_q[a].copy()
             for a in ARMS
         }  # fmt: skip
         if seg.kind == "carry" and seg.path is None:
             for a in seg.holding():
-                X_BaseG = (np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
-                           @ np.asarray(seg.X_WB, dtype=float) @ seg.grasp[a].X_BG)  # fmt: skip
                 why = ""
-                X_BaseG0 = (np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
-                            @ np.asarray(prev_X_WB, dtype=float) @ seg.grasp[a].X_BG)  # fmt: skip
-                q_pred = carry_arrival(X_BaseG0, X_BaseG, actual_prev[a])
-                for q_c in branch_solutions(X_BaseG, q_pred)[:max_trials]:
+                sols = _carry_goal_solutions(plan, seg, prev_X_WB, actual_prev[a], a)
+                for q_c in sols[:max_trials]:
                     if float(np.max(np.abs(q_c - planned_q[a]))) <= max_jump_rad:
                         why = ""
                         break  # the plan's joints are on the branch already
@@ -397,10 +393,20 @@ def keep_branches(
             seg.q = q
             if seg.holding():
                 seg.stability = _certificates(seg, certify)
-        planned_prev = Configuration(seg.X_WB, seg.grasp, planned_q)
+        planned_prev_q = planned_q
         prev_X_WB = seg.X_WB
         actual_prev = {a: np.asarray(q[a], dtype=float) for a in ARMS}
     return BranchRepairs(repaired, kept)
+
+
+def _carry_goal_solutions(plan: Plan, seg, X_WB_from, q_from, arm: str) -> list[np.ndarray]:
+    """The IK solutions of ``arm``'s goal pose at the end of carry ``seg`` nearest first to
+    where :func:`carry_arrival` predicts the arm ends, starting from joints ``q_from`` with
+    the board at ``X_WB_from``."""
+    inv = np.linalg.inv(np.asarray(plan.X_WBase[arm], dtype=float))
+    X0 = inv @ np.asarray(X_WB_from, dtype=float) @ seg.grasp[arm].X_BG
+    X1 = inv @ np.asarray(seg.X_WB, dtype=float) @ seg.grasp[arm].X_BG
+    return branch_solutions(X1, carry_arrival(X0, X1, np.asarray(q_from, dtype=float)))
 
 
 def posture_goal(plan: Plan, seg, prev) -> dict:
@@ -412,10 +418,7 @@ def posture_goal(plan: Plan, seg, prev) -> dict:
     if seg.kind != "carry":
         return q_to
     for a in seg.holding():
-        inv = np.linalg.inv(np.asarray(plan.X_WBase[a], dtype=float))
-        X0 = inv @ np.asarray(prev.X_WB, dtype=float) @ seg.grasp[a].X_BG
-        X1 = inv @ np.asarray(seg.X_WB, dtype=float) @ seg.grasp[a].X_BG
-        sols = branch_solutions(X1, carry_arrival(X0, X1, np.asarray(prev.q[a], dtype=float)))
+        sols = _carry_goal_solutions(plan, seg, prev.X_WB, prev.q[a], a)
         if sols:
             q_to[a] = sols[0]
     return q_to
@@ -488,16 +491,15 @@ def _branch_trial(segs, k, arm, q, collision_model, certify, margin, limit) -> s
             break
         if j > k and seg.kind == "carry":
             break  # the next carry re-plans the arm from here
-        config = Configuration(seg.X_WB, dict(seg.grasp), {a: (q[a] if a == arm else
-                               np.asarray(seg.q[a], dtype=float)) for a in ARMS})  # fmt: skip
-        held = config.holding()
-        openings = [float(collision_model.board_size[2]) if a in held else OPEN_OPENING_M
-                    for a in ARMS]  # fmt: skip
-        if collision_model.in_collision(config.q["left"], config.q["right"], config.X_WB,
-                                        held, tuple(openings), margin=margin):  # fmt: skip
+        trial = dataclasses.replace(seg, q={**seg.q, arm: q[arm]})
+        held = trial.holding()
+        openings = tuple(float(collision_model.board_size[2]) if a in held else OPEN_OPENING_M
+                         for a in ARMS)  # fmt: skip
+        if collision_model.in_collision(trial.q["left"], trial.q["right"], trial.X_WB, held,
+                                        openings, margin=margin):  # fmt: skip
             return f"segment {j}: the {arm} arm collides there"
         if held:
-            for cert in _certificates(Segment(**{**vars(seg), "q": config.q}), certify):
+            for cert in _certificates(trial, certify):
                 if not cert.u <= limit:
                     return f"segment {j}: the hold is not stable there (u = {cert.u:.3f})"
         j += 1
