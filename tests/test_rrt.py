@@ -10,8 +10,10 @@ from bimanual.core.rrt import (
     MANIFOLD_TOL,
     MotionPlanningError,
     MotionScene,
+    PoseTreeParams,
     TimingParams,
     follow_paths,
+    follow_tree,
     newton_ik,
     plan_path,
     time_parameterize,
@@ -151,6 +153,62 @@ def test_followed_two_arm_carry_keeps_both_grasps(cell):
     assert np.max(np.abs(v) / np.tile(V_MAX, 2)) <= 0.25 * 1.02
     assert np.max(np.abs(a) / np.tile(A_MAX, 2)) <= 0.25 * 1.10
     assert np.all(scene.valid_joints(timed.q, margin=0.0))
+
+
+def tree_goal(init, dp=(0.11, 0.0, 0.09), rotvec=(0.82, 0.46, 0.53)):
+    """A board pose the followed carry from the initial configuration cannot reach (a
+    joint leaves its range on the straight line) but a detour can."""
+    from scipy.spatial.transform import Rotation
+
+    X = init.X_WB.copy()
+    X[:3, 3] += dp
+    X[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix() @ X[:3, :3]
+    return X
+
+
+def test_followed_carry_tree_reaches_a_goal_the_straight_carry_cannot(cell):
+    workcell, init = cell
+    X_goal = tree_goal(init)
+    scene = two_arm_scene(workcell, init, X_goal)
+    start = scene.state(init.q)
+    assert follow_paths(scene, start, X_goal[None]) == [None]
+    res = follow_tree(scene, start, X_goal, seed=0)
+    assert not res.direct and len(res.pieces) >= 2
+    np.testing.assert_array_equal(res.pieces[0][0], start)
+    np.testing.assert_allclose(scene.board(res.end[None])[0], X_goal, atol=1e-9)
+    # Each piece starts where the last ended, and every sample is on the manifold,
+    # within the joint limits and collision-free.
+    for a, b in zip(res.pieces[:-1], res.pieces[1:], strict=True):
+        np.testing.assert_allclose(a[-1], b[0], rtol=0, atol=1e-9)
+    P = np.concatenate(res.pieces)
+    assert np.max(np.abs(scene.manifold.error(P))) <= MANIFOLD_TOL
+    assert np.all(scene.valid_joints(scene.joints(P), scene.margin))
+    assert np.max(np.abs(np.diff(scene.joints(P), axis=0))) <= scene.branch_jump
+    # Timed like any other carry: the right TCP stays at its grasp on the board.
+    timed = time_parameterize(scene, res, TimingParams(0.25, 0.25))
+    X_WB = scene.board_of_joints(timed.q)
+    X_R = workcell.X_WBase["right"] @ kinematics.forward_kinematics(scene.split(timed.q)["right"])
+    assert np.abs(X_R - X_WB @ init.grasp["right"].X_BG).max() < 1e-6
+    np.testing.assert_allclose(X_WB[-1], X_goal, atol=1e-6)
+
+
+def test_followed_carry_tree_is_deterministic_and_fails_clearly(cell):
+    workcell, init = cell
+    X_goal = tree_goal(init)
+    scene = two_arm_scene(workcell, init, X_goal)
+    start = scene.state(init.q)
+    a = follow_tree(scene, start, X_goal, seed=3)
+    b = follow_tree(scene, start, X_goal, seed=3)
+    assert len(a.pieces) == len(b.pieces)
+    for p, q in zip(a.pieces, b.pieces, strict=True):
+        np.testing.assert_array_equal(p, q)
+    with pytest.raises(MotionPlanningError, match="no followed-carry tree reached"):
+        follow_tree(scene, start, X_goal, seed=0,
+                    params=PoseTreeParams(iterations=1, goal_bias=0.0))  # fmt: skip
+    for bad in ({"iterations": 0}, {"step_m": 0.0}, {"goal_bias": 1.5},
+                {"rotation_noise_rad": -1.0}):  # fmt: skip
+        with pytest.raises(ValueError, match="PoseTreeParams"):
+            PoseTreeParams(**bad)
 
 
 def test_projected_segment_between_manifold_states_stays_on_it(cell):

@@ -40,6 +40,18 @@ joint ranges); the joints at the goal are where the continuation arrives. This i
 the baselines move the board in practice; the constrained RRT is what they fall back on,
 and it rarely connects (see below).
 
+Followed trees (:func:`follow_tree`): where the straight followed carry fails (a joint
+leaves its range on the way, typically an elbow folded near its limit), an RRT in the
+board's pose space from the start: a sample is the goal (``goal_bias``) or a pose drawn
+in the box around start and goal (grown by ``box_margin_m``) with a rotation a random
+fraction of the way to the goal's plus Gaussian noise; the nearest node (the followed
+carries' distance ``max(|dp|_inf, rho |v|)``) grows a followed carry of at most
+``step_m`` towards it, kept if valid, its joints where the carry arrives; a node within
+``connect_m`` of the goal tries the followed carry there. The first that arrives ends
+the search, and the chain is shortened greedily (from each state, the farthest node
+of the chain a followed carry reaches, batched). Unidirectional, since the goal's joints
+are free; the budget is a count of samples (deterministic for a seed).
+
 A state is valid when it is within the joint limits (the state space's bounds), on the
 manifold (two holders: both TCPs within 1e-6 m / rad of their grasps) and collision-free
 (:meth:`bimanual.core.collision.WorkcellCollisionModel.in_collision` with margin
@@ -163,6 +175,41 @@ class RRTParams:
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 0:
                 raise ValueError(f"RRTParams.{name} must be an integer >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class PoseTreeParams:
+    """Parameters of :func:`follow_tree` (module docstring, "Followed trees").
+
+    Attributes:
+        iterations: samples drawn (each grows at most one edge) [-].
+        step_m: longest edge, in the followed carries' board distance
+            ``max(|dp|_inf, rho |v|)`` [m].
+        goal_bias: fraction of the samples that are the goal pose [-].
+        connect_m: a new node this near the goal tries the followed carry to it [m].
+        box_margin_m: positions are drawn in the box around start and goal grown by [m].
+        rotation_noise_rad: standard deviation of the rotation drawn about the
+            interpolated one (per axis of a rotation vector) [rad].
+    """
+
+    iterations: int = 400
+    step_m: float = 0.08
+    goal_bias: float = 0.2
+    connect_m: float = 0.3
+    box_margin_m: float = 0.3
+    rotation_noise_rad: float = 0.8
+
+    def __post_init__(self):
+        if self.iterations < 1:
+            raise ValueError(f"PoseTreeParams.iterations must be >= 1, got {self.iterations}")
+        for name in ("step_m", "connect_m", "box_margin_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"PoseTreeParams.{name} must be > 0, got {v}")
+        if not 0.0 <= self.goal_bias <= 1.0:
+            raise ValueError(f"PoseTreeParams.goal_bias must be in [0, 1], got {self.goal_bias}")
+        if not (np.isfinite(self.rotation_noise_rad) and self.rotation_noise_rad >= 0):
+            raise ValueError("PoseTreeParams.rotation_noise_rad must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -957,6 +1004,136 @@ def follow_paths(scene: MotionScene, start, X_WB_goals, *, what: str = "carry"):
         else:
             out.append(PathResult([P], [True], True, 0, len(P)))
     return out
+
+
+def _pose_distance(X0: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """The followed carries' board distance ``max(|dp|_inf, rho |v|)`` from X0 (4, 4) to
+    each of X (m, 4, 4) [m]."""
+    from scipy.spatial.transform import Rotation
+
+    X = np.asarray(X, float).reshape(-1, 4, 4)
+    v = Rotation.from_matrix(X[:, :3, :3] @ X0[:3, :3].T).as_rotvec()
+    dp = np.max(np.abs(X[:, :3, 3] - X0[:3, 3]), axis=-1)
+    return np.maximum(dp, ROTATION_SCALE * np.linalg.norm(v, axis=-1))
+
+
+def _toward(X0: np.ndarray, X1: np.ndarray, fraction: float) -> np.ndarray:
+    """The pose ``fraction`` of the way from X0 to X1 on the followed carries' line."""
+    from scipy.spatial.transform import Rotation
+
+    v = Rotation.from_matrix(X1[:3, :3] @ X0[:3, :3].T).as_rotvec()
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_rotvec(fraction * v).as_matrix() @ X0[:3, :3]
+    X[:3, 3] = X0[:3, 3] + fraction * (X1[:3, 3] - X0[:3, 3])
+    return X
+
+
+def follow_tree(
+    scene: MotionScene,
+    start,
+    X_WB_goal,
+    *,
+    seed: int = 0,
+    params: PoseTreeParams | None = None,
+    what: str = "carry",
+) -> PathResult:
+    """A carry to board pose ``X_WB_goal`` made of followed carries (module docstring,
+    "Followed trees"): an RRT in the board's pose space from the start whose edges are
+    followed carries (the joints carried along), grown until a node reaches the goal by
+    one; then shortened greedily. The joints at the goal are where the last edge
+    arrives. Deterministic for a seed.
+
+    Raises:
+        MotionPlanningError: the start is invalid, or no node reached the goal within
+            ``params.iterations`` samples.
+    """
+    from scipy.spatial.transform import Rotation
+
+    params = PoseTreeParams() if params is None else params
+    start = np.asarray(start, float)
+    X_goal = np.asarray(X_WB_goal, float).reshape(4, 4)
+    _check_ends(scene, start[None], what)
+    checks0 = scene.checks
+    rng = np.random.default_rng(seed)
+
+    def edge(a: np.ndarray, X: np.ndarray) -> np.ndarray | None:
+        P = scene.follow(a, X[None])[0]
+        if P is None or not np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin)):
+            return None
+        return P
+
+    X_start = scene.board(start[None])[0]
+    nodes = [start]
+    poses = [X_start]
+    parent = [-1]
+    edges: list[np.ndarray | None] = [None]
+    lo = np.minimum(X_start[:3, 3], X_goal[:3, 3]) - params.box_margin_m
+    hi = np.maximum(X_start[:3, 3], X_goal[:3, 3]) + params.box_margin_m
+    v_goal = Rotation.from_matrix(X_goal[:3, :3] @ X_start[:3, :3].T).as_rotvec()
+    reached = None
+    for _ in range(params.iterations):
+        if rng.random() < params.goal_bias:
+            X_s = X_goal
+        else:
+            X_s = np.eye(4)
+            rv = rng.random() * v_goal + rng.normal(0.0, params.rotation_noise_rad, 3)
+            X_s[:3, :3] = Rotation.from_rotvec(rv).as_matrix() @ X_start[:3, :3]
+            X_s[:3, 3] = rng.uniform(lo, hi)
+        d = _pose_distance(X_s, np.array(poses))
+        i = int(np.argmin(d))
+        X_new = X_s if d[i] <= params.step_m else _toward(poses[i], X_s, params.step_m / d[i])
+        P = edge(nodes[i], X_new)
+        if P is None:
+            continue
+        nodes.append(P[-1])
+        poses.append(scene.board(P[-1:])[0])
+        parent.append(i)
+        edges.append(P)
+        k = len(nodes) - 1
+        gap = float(_pose_distance(X_goal, poses[k][None])[0])
+        if gap <= 1e-9:
+            reached = k
+            break
+        if gap <= params.connect_m:
+            P = edge(nodes[k], X_goal)
+            if P is not None:
+                nodes.append(P[-1])
+                poses.append(X_goal)
+                parent.append(k)
+                edges.append(P)
+                reached = len(nodes) - 1
+                break
+    if reached is None:
+        raise MotionPlanningError(
+            f"{what}: no followed-carry tree reached the goal within {params.iterations} samples"
+        )
+    chain = []
+    k = reached
+    while k > 0:
+        chain.append(k)
+        k = parent[k]
+    chain.reverse()
+    # Greedy shortening: from the current state, the farthest node of the chain (the
+    # goal last) whose pose a followed carry reaches.
+    pieces = []
+    a, at = start, -1
+    targets = [poses[k] for k in chain]
+    while at < len(chain) - 1:
+        rest = np.array(targets[at + 1 :])
+        out = scene.follow(a, rest)
+        j = None
+        for m in range(len(out) - 1, -1, -1):
+            P = out[m]
+            if P is not None and np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin)):
+                j = m
+                break
+        if j is None:  # the shortened prefix left the tree's states: keep the tree's edges
+            pieces = [edges[k] for k in chain]
+            break
+        pieces.append(out[j])
+        a, at = out[j][-1], at + 1 + j
+    return PathResult(pieces, [True] * len(pieces), False, len(nodes) - 1,
+                      scene.checks - checks0)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------
