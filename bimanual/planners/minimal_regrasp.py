@@ -20,13 +20,17 @@ imitation-learned global paths tracked by the QP. Pipeline (:func:`plan_task`):
    intermediates in turn (right arm first, else left first). An intermediate is drawn at
    random: board poses from the force-balance distribution around the current pose
    (:func:`bimanual.core.intersections.balanced_seeds`: the board hanging from the
-   holder's grasp, random tilt, yaw, shift and lift), filtered by
+   holder's grasp, random tilt up to :data:`SEED_TILT_RAD`, yaw, shift and lift;
+   ``intermediate_samples`` a round), filtered by
    :func:`bimanual.core.intersections.evaluate_sequence`, tried in the order drawn (ours
    takes the pose of least displacement). The holders' joints at a pose are where the
    carry there arrives when the board moves straight to it with the joints following
-   (:func:`bimanual.core.rrt.follow_paths`; ``follow_attempts`` poses); only if no such
-   carry is valid, the IK solutions nearest to the current joints, with the carry left
-   to the RRT. The regrasping arm's new joints are where the followed carry from the
+   (:func:`bimanual.core.rrt.follow_paths`; ``follow_attempts`` poses); if none is
+   valid, where a followed-carry tree arrives (:func:`bimanual.core.rrt.follow_tree`,
+   an RRT in the board's pose space whose edges are followed carries;
+   ``tree_attempts`` poses); only if that fails too, the IK solutions nearest to the
+   current joints, with the carry left to the RRT. The regrasping arm's new joints are
+   where the followed carry from the
    transition's target back to the pose brings them (else the most dexterous IK
    solution). The holds at the pose (both arms with the old grasp, the holder alone,
    both with the new grasp) are re-checked with these joints (stability under gravity
@@ -36,10 +40,11 @@ imitation-learned global paths tracked by the QP. Pipeline (:func:`plan_task`):
    segment's ``path`` (:mod:`bimanual.core.rrt`, timed by TOPP-RA within
    ``reach_timing`` / ``carry_timing`` fractions of the Panda's limits). Reaches (the
    free arm's 7 joints) are planned by OMPL's RRT-Connect after a straight-line attempt;
-   carries are followed carries when those are valid, else RRT-Connect on the carry's
-   manifold (one holder: its 7 joints; two: board pose and both arms' joints,
-   ``carry_rrt``'s budget). The carry to an operation's configuration ends at the
-   candidate's board pose and grasps with the joints the followed carry arrives at, or
+   carries are followed carries when those are valid, else followed-carry trees, else
+   RRT-Connect on the carry's manifold (one holder: its 7 joints; two: board pose and
+   both arms' joints, ``carry_rrt``'s budget). The carry to an operation's configuration
+   ends at the candidate's board pose and grasps with the joints the followed carry (or
+   tree) arrives at, or
    those nearest to the current ones, when they are collision-free and stable for the
    operations done there (their certificates are then recomputed), else at the
    candidate's own joints. A segment's duration is its path's.
@@ -58,16 +63,16 @@ Where this departs from the paper's baseline:
   so the board must hang nearly straight below the grasp), so the random poses come from
   the force-balance distribution that our planner seeds from, without its resampling.
 - Carries are mostly followed carries (the board on a straight line, the joints by IK
-  continuation), not RRT paths: OMPL's projection-based constrained RRT-Connect rarely
-  connects on the two-arm manifold (:mod:`bimanual.core.rrt`, "Known weakness"), so the
-  RRT plans reaches and is only the fallback of carries. Reaches try the straight joint
-  path first, and RRT paths are shortcut.
+  continuation) or trees of them, not OMPL paths: OMPL's projection-based constrained
+  RRT-Connect rarely connects on the two-arm manifold (:mod:`bimanual.core.rrt`, "Known
+  weakness"), so OMPL's RRT plans reaches and is only the last fallback of carries. The
+  followed-carry tree is a task-space RRT (the board's pose sampled, the joints carried
+  along each edge), unidirectional since the goal's joints are free. Reaches try the
+  straight joint path first, and RRT paths are shortcut.
 - The motions stop at every waypoint of the path (rest-to-rest timing of each edge).
 - The candidates, the stability LP and the graph search are those of our planner.
 - Known limits: with the default pose set (four yaws) many carries between candidates
-  cannot be followed, and tasks that need several regrasps often end in NoPlanError
-  (e.g. ``generate_task("combined", 0)`` with joint paths); with ``joint_paths=False``
-  (configurations only) the same tasks are planned.
+  cannot be followed, and tasks that need several regrasps can end in NoPlanError.
 """
 
 from __future__ import annotations
@@ -94,9 +99,11 @@ from bimanual.core.plan import ARMS, ArmGrasp, Certificate, Configuration, Plan,
 from bimanual.core.rrt import (
     MotionPlanningError,
     MotionScene,
+    PoseTreeParams,
     RRTParams,
     TimingParams,
     follow_paths,
+    follow_tree,
     plan_path,
     time_parameterize,
 )
@@ -104,6 +111,10 @@ from bimanual.core.tasks import Task
 from bimanual.planners import NoPlanError, PlannerError, raise_if_unresisted
 
 PARK = Q_READY  # where a free arm waits [rad]
+# The random intermediates' tilt of the board's hang from the vertical: wider than the
+# seeds of our planner's resampling (which moves them on), so that random draws also
+# cover the edge of the one-arm hold's stable region [rad].
+SEED_TILT_RAD = 0.3
 OPEN_FINGER_OPENING = 0.08  # fully open fingers [m]
 
 
@@ -114,12 +125,17 @@ class BaselineParams:
     Attributes:
         candidates: candidate generation; the baselines rank grasps at random.
         intersections: margins and the pose distribution of the random intermediates
-            (:class:`bimanual.core.intersections.IntersectionParams`; None: defaults).
+            (:class:`bimanual.core.intersections.IntersectionParams`; None: its defaults
+            with ``board_clearance=0`` and ``seed_tilt=SEED_TILT_RAD``).
         intermediate_samples: random poses drawn per round [-].
         intermediate_rounds: rounds drawn while no pose is feasible [-].
         intermediate_tries: feasible poses tried when the motions to one fail [-].
         follow_attempts: feasible poses whose followed carry is tried before falling back
-            to the RRT [-].
+            to the followed-carry tree [-].
+        tree_attempts: feasible poses whose carry is then sought by a followed-carry tree
+            (:func:`bimanual.core.rrt.follow_tree`) before falling back to the RRT [-].
+        tree: the followed-carry tree's parameters
+            (:class:`bimanual.core.rrt.PoseTreeParams`).
         joint_paths: plan RRT joint paths (False: configurations only, durations
             estimated from nominal speeds as our planner does).
         rrt: the RRT's parameters of reaches (:class:`bimanual.core.rrt.RRTParams`).
@@ -140,10 +156,12 @@ class BaselineParams:
 
     candidates: CandidateParams = field(default_factory=lambda: CandidateParams(ranking="random"))
     intersections: object | None = None
-    intermediate_samples: int = 96
+    intermediate_samples: int = 2048
     intermediate_rounds: int = 4
     intermediate_tries: int = 3
     follow_attempts: int = 32
+    tree_attempts: int = 3
+    tree: PoseTreeParams = field(default_factory=PoseTreeParams)
     joint_paths: bool = True
     rrt: RRTParams = field(default_factory=RRTParams)
     carry_rrt: RRTParams = field(default_factory=lambda: RRTParams(max_checks=1500, max_time_s=5.0))
@@ -161,11 +179,14 @@ class BaselineParams:
     gripper_s: float = 0.5
 
     def __post_init__(self):
-        for name in ("intermediate_samples", "intermediate_rounds", "intermediate_tries"):
+        for name in ("intermediate_samples", "intermediate_rounds", "intermediate_tries",
+                     "follow_attempts"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise PlannerError(f"BaselineParams.{name} must be >= 1")
         if self.max_replans < 0:
             raise PlannerError("BaselineParams.max_replans must be >= 0")
+        if self.tree_attempts < 0:
+            raise PlannerError("BaselineParams.tree_attempts must be >= 0")
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -289,7 +310,8 @@ class _Motions:
         self.pb = pb
         self.cache: dict[str, object] = {}
         self.stats = {"motions": 0, "followed": 0, "direct": 0, "rrt": 0, "rrt_checks": 0,
-                      "failed": 0, "motion_time_s": 0.0}  # fmt: skip
+                      "failed": 0, "trees": 0, "trees_failed": 0,
+                      "motion_time_s": 0.0}  # fmt: skip
 
     def _seed(self, key: str) -> int:
         return int(np.random.SeedSequence([self.pb.seed, zlib.crc32(key.encode())])
@@ -355,6 +377,30 @@ class _Motions:
         self.cache[key] = path
         self.stats["motion_time_s"] += time.perf_counter() - t
         return path
+
+    def tree(self, cur: Configuration, X_WB_goal):
+        """The carry to ``X_WB_goal`` along a followed-carry tree
+        (:func:`bimanual.core.rrt.follow_tree`): (timed path, joints at its end) or None."""
+        X_WB_goal = np.asarray(X_WB_goal, float)
+        key = self._config_key("tree", None, cur, X_WB_goal)
+        if key in self.cache:
+            return self.cache[key]
+        t = time.perf_counter()
+        scene = self._scene("carry", cur, X_WB_goal)
+        what = f"carry of {'/'.join(scene.moving)}"
+        hit = None
+        try:
+            res = follow_tree(scene, scene.state(cur.q), X_WB_goal, seed=self._seed(key),
+                              params=self.pb.params.tree, what=what)  # fmt: skip
+            path = self._timed(scene, res, self.pb.params.carry_timing, what)
+            q = scene.split(scene.joints(res.end))
+            hit = (path, {a: np.array(q[a][0]) for a in ARMS})
+            self.stats["trees"] += 1
+        except MotionPlanningError:
+            self.stats["trees_failed"] += 1
+        self.cache[key] = hit
+        self.stats["motion_time_s"] += time.perf_counter() - t
+        return hit
 
     def follow(self, cur: Configuration, X_WB_goals) -> list:
         """The carries whose board moves straight to each of ``X_WB_goals`` with the joints
@@ -514,7 +560,9 @@ class _Transitions:
         self.params = pb.params
         # The random holds keep the baseline's own clearance rule: the board as far from
         # the static boxes as every other body (our planner's board_clearance is its own).
-        self.iparams = pb.params.intersections or IntersectionParams(board_clearance=0.0)
+        self.iparams = pb.params.intersections or IntersectionParams(
+            board_clearance=0.0, seed_tilt=SEED_TILT_RAD
+        )
         self.cache: dict[str, list] = {}
         self.no_hold: set[str] = set()  # searches where the holder alone never held
         self.stats = {"intermediate_searches": 0, "intermediate_poses_drawn": 0}
@@ -596,6 +644,14 @@ class _Transitions:
                     found.append(sol)
                     if len(found) >= tries:
                         break
+        if self.params.joint_paths and not found:  # carries by followed-carry trees
+            for X in poses[: self.params.tree_attempts]:
+                grown = self.motions.tree(cur, X)
+                if grown is None:
+                    continue
+                sol = self._joints_at(X, cur, holder, other, g_h, before, after, grown, toward)
+                if sol is not None:
+                    found.append(sol)
         if not found:  # the nearest joints at the pose, the carry by the RRT
             for X in poses:
                 sol = self._joints_at(X, cur, holder, other, g_h, before, after, None, toward)
@@ -773,6 +829,8 @@ class _Transitions:
 
         if self.params.joint_paths:
             followed = self.motions.follow(cur, target.X_WB[None])[0]
+            if followed is None:
+                followed = self.motions.tree(cur, target.X_WB)
             if followed is not None:
                 path, q_end = followed
                 got = certified({a: q_end[a] if a in holders else target.q[a] for a in ARMS})
