@@ -151,3 +151,19 @@ def test_baselines_draw_grasps_at_random():
     bad = BaselineParams(candidates=CandidateParams(ranking="map"))
     with pytest.raises(PlannerError, match="ranking must be 'random'"):
         get_planner("greedy")(TWO_DRILLS, params=bad)
+
+
+@pytest.mark.slow
+def test_minimal_regrasp_plans_the_combined_task_with_joint_paths():
+    # With its defaults: the random intermediates, and carries whose straight followed
+    # carry fails grown as followed-carry trees. Every carry and reach has its path.
+    task = generate_task("combined", 0)
+    plan = get_planner("minimal-regrasp")(task, seed=0)
+    report = validate_plan(plan)
+    assert report.ok, report.problems
+    covered = [o for s in plan.segments if s.kind == "operate" for o in s.operations]
+    assert covered == [op.id for op in task.operations]
+    assert plan.stats["motion_trees"] >= 1
+    for s in plan.segments:
+        if s.kind in ("carry", "reach"):
+            assert s.path is not None, s.kind
