@@ -9,20 +9,24 @@ import pytest
 from bimanual.core.candidates import CandidateParams
 from bimanual.core.graph import brute_force_min_regrasps
 from bimanual.core.plan import Plan
-from bimanual.core.rrt import RRTParams
+from bimanual.core.rrt import PoseTreeParams, RRTParams
 from bimanual.core.tasks import BoardSpec, Operation, Task, generate_task
 from bimanual.core.validate import validate_plan
 from bimanual.planners import PlannerError, get_planner, planner_names
 from bimanual.planners.minimal_regrasp import BaselineParams, prepare
 from bimanual.planners.ours import PlannerParams
 
-# Few candidates, one yaw (the initial one), one intermediate per search and a small
-# budget for the constrained RRT of two-arm carries keep the joint-path tests fast.
+# Few candidates, one yaw (the initial one), fewer random poses, one intermediate per
+# search and small budgets for the followed-carry trees and the constrained RRT of
+# two-arm carries keep the joint-path tests fast.
 PATHS = BaselineParams(
     candidates=CandidateParams(grasps_per_arm=12, num_q7=8, ranking="random",
                                board_yaw_deg=(90.0,)),
+    intermediate_samples=256,
     intermediate_tries=1,
     follow_attempts=12,
+    tree_attempts=1,
+    tree=PoseTreeParams(iterations=100),
     carry_rrt=RRTParams(max_checks=200, max_time_s=1.0),
 )  # fmt: skip
 # Configurations only (no motions planned): the discrete part on a longer task.

@@ -84,8 +84,14 @@ def registered(monkeypatch):
 
 
 def planner_kwargs(planners):
-    """Ours and the ablation with the small map and without the motion check."""
-    return {name: OURS for name in ("ours", "ablation") if name in planners}
+    """Ours and the ablation with the small map and without the motion check; the
+    baselines with the joint-path tests' small budgets."""
+    from test_baselines import PATHS
+
+    kwargs = {name: OURS for name in ("ours", "ablation") if name in planners}
+    kwargs.update({name: {"params": PATHS} for name in ("minimal-regrasp", "random", "greedy")
+                   if name in planners})  # fmt: skip
+    return kwargs
 
 
 def fast_planners():
