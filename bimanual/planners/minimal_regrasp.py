@@ -143,7 +143,12 @@ class BaselineParams:
             matter are mostly followed, and a constrained search that fails costs its
             whole budget).
         reach_timing, carry_timing: velocity and acceleration fractions and sampling of
-            reaches and carries (:class:`bimanual.core.rrt.TimingParams`).
+            reaches and carries (:class:`bimanual.core.rrt.TimingParams`). Chosen in the
+            simulation: with reaches at half the limits a hand arrives at its grasp still
+            turning (a weld with 1.1 mrad of rotation error, the other grasp then
+            overloaded), and a carry that starts at a quarter of the acceleration limits
+            right after a weld overloads a grasp (1.5 of its wrench box); at these values
+            the Minimal Regrasp plan of ``generate_task("combined", 0)`` succeeds.
         q7_window_rad: half-width of the q7 values around the current one that
             :func:`nearest_ik` tries (besides the IK's q7 samples) [rad].
         hold_collision_margin_m: least signed distance of an operation's configuration
@@ -165,9 +170,11 @@ class BaselineParams:
     joint_paths: bool = True
     rrt: RRTParams = field(default_factory=RRTParams)
     carry_rrt: RRTParams = field(default_factory=lambda: RRTParams(max_checks=1500, max_time_s=5.0))
-    reach_timing: TimingParams = field(default_factory=TimingParams)
-    carry_timing: TimingParams = field(
+    reach_timing: TimingParams = field(
         default_factory=lambda: TimingParams(velocity_fraction=0.25, acceleration_fraction=0.25)
+    )
+    carry_timing: TimingParams = field(
+        default_factory=lambda: TimingParams(velocity_fraction=0.25, acceleration_fraction=0.05)
     )
     q7_window_rad: float = 0.8
     hold_collision_margin_m: float = 0.01
