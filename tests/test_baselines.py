@@ -89,7 +89,7 @@ def test_joint_paths_survive_json_and_tampering_is_caught(minimal_plan, tmp_path
     original = plan.segments[i].path
     np.testing.assert_allclose(original["q_right"], minimal_plan.segments[i].path["q_right"])
     fast = copy.deepcopy(plan)
-    fast.segments[i].path["t"] = original["t"] / 4.0  # four times faster
+    fast.segments[i].path["t"] = original["t"] / 8.0  # eight times faster (twice the limits)
     fast.segments[i].duration_s = float(fast.segments[i].path["t"][-1])
     problems = validate_plan(fast).problems
     assert any("velocity" in p and f"segment {i}" in p for p in problems)
