@@ -997,13 +997,22 @@ def follow_paths(scene: MotionScene, start, X_WB_goals, *, what: str = "carry"):
     """
     start = np.asarray(start, float)
     _check_ends(scene, start[None], what)
-    out = []
-    for P in scene.follow(start, X_WB_goals):
-        if P is None or not np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin)):
-            out.append(None)
-        else:
-            out.append(PathResult([P], [True], True, 0, len(P)))
-    return out
+    return [
+        None if P is None else PathResult([P], [True], True, 0, len(P))
+        for P in _valid_follows(scene, start, X_WB_goals)
+    ]
+
+
+def _valid_follows(scene: MotionScene, start: np.ndarray, X_WB_goals) -> list:
+    """:meth:`MotionScene.follow` from ``start`` to each goal pose, each kept (its states)
+    where it is within the joint limits and collision-free at the scene's margin at every
+    sample after the start, else None."""
+    return [
+        None
+        if P is None or not np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin))
+        else P
+        for P in scene.follow(start, X_WB_goals)
+    ]
 
 
 def _pose_distance(X0: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -1057,10 +1066,7 @@ def follow_tree(
     rng = np.random.default_rng(seed)
 
     def edge(a: np.ndarray, X: np.ndarray) -> np.ndarray | None:
-        P = scene.follow(a, X[None])[0]
-        if P is None or not np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin)):
-            return None
-        return P
+        return _valid_follows(scene, a, X[None])[0]
 
     X_start = scene.board(start[None])[0]
     nodes = [start]
@@ -1119,14 +1125,8 @@ def follow_tree(
     a, at = start, -1
     targets = [poses[k] for k in chain]
     while at < len(chain) - 1:
-        rest = np.array(targets[at + 1 :])
-        out = scene.follow(a, rest)
-        j = None
-        for m in range(len(out) - 1, -1, -1):
-            P = out[m]
-            if P is not None and np.all(scene.valid_joints(scene.joints(P[1:]), scene.margin)):
-                j = m
-                break
+        out = _valid_follows(scene, a, np.array(targets[at + 1 :]))
+        j = next((m for m in range(len(out) - 1, -1, -1) if out[m] is not None), None)
         if j is None:  # the shortened prefix left the tree's states: keep the tree's edges
             pieces = [edges[k] for k in chain]
             break

@@ -348,6 +348,13 @@ class _Motions:
         q = scene.split(timed.q)
         return {"t": timed.t, "q_left": np.array(q["left"]), "q_right": np.array(q["right"])}
 
+    def _timed_carry(self, scene: MotionScene, res, what: str) -> tuple[dict, dict]:
+        """A carry's timed path (:meth:`_timed`, ``carry_timing``) and both arms' joints
+        at its end."""
+        path = self._timed(scene, res, self.pb.params.carry_timing, what)
+        q = scene.split(scene.joints(res.end))
+        return path, {a: np.array(q[a][0]) for a in ARMS}
+
     @staticmethod
     def _config_key(kind, arm, cur: Configuration, *more) -> str:
         ids = ",".join("-" if g is None else g.id for g in (cur.grasp["left"], cur.grasp["right"]))
@@ -399,9 +406,7 @@ class _Motions:
         try:
             res = follow_tree(scene, scene.state(cur.q), X_WB_goal, seed=self._seed(key),
                               params=self.pb.params.tree, what=what)  # fmt: skip
-            path = self._timed(scene, res, self.pb.params.carry_timing, what)
-            q = scene.split(scene.joints(res.end))
-            hit = (path, {a: np.array(q[a][0]) for a in ARMS})
+            hit = self._timed_carry(scene, res, what)
             self.stats["trees"] += 1
         except MotionPlanningError:
             self.stats["trees_failed"] += 1
@@ -433,9 +438,7 @@ class _Motions:
                 _, scene, res = hit
                 t = time.perf_counter()
                 try:
-                    path = self._timed(scene, res, self.pb.params.carry_timing, "carry")
-                    q = scene.split(scene.joints(res.end))
-                    hit = (path, {a: np.array(q[a][0]) for a in ARMS})
+                    hit = self._timed_carry(scene, res, "carry")
                     self.stats["followed"] += 1
                 except MotionPlanningError:
                     hit = None
