@@ -721,23 +721,18 @@ def test_held_by_instance_names_and_no_self_collision(model):
 
 def _assert_same_rows(rows, rows0):
     """The same rows from the tracker and distance_constraints (two implementations):
-    sorted distances equal to rounding, and each pair's distance and gradient (pairs
-    with exactly equal distances, such as mirrored spheres, may come in either order)."""
-    (d, J, labels), (d0, J0, labels0) = rows, rows0
-    np.testing.assert_allclose(d, d0, rtol=0, atol=1e-12)
-    real = [k for k, lab in enumerate(labels0) if lab]
-    assert sorted(labels) == sorted(labels0)
-    for k in real:
-        i = labels.index(labels0[k])
-        assert d[i] == pytest.approx(d0[k], abs=1e-12)
-        np.testing.assert_allclose(J[i], J0[k], rtol=0, atol=1e-9)
+    sorted distances equal to rounding, and each pair's distance and gradient, matched by
+    label (the tracker orders its rows by body pair, distance_constraints by distance);
+    rows at the cut of the smallest K whose distances tie to rounding may differ (which
+    one is kept depends on the last bits, which differ between machines)."""
+    _assert_same_rows_up_to_ties(rows, rows0)
 
 
 def _assert_same_rows_up_to_ties(rows, rows0, tol=1e-12):
     """As _assert_same_rows, where rows of equal distance (to rounding) at the cut of the
     smallest K may differ: a row in one set only is as far as the last row of the other."""
     (d, J, labels), (d0, J0, labels0) = rows, rows0
-    np.testing.assert_allclose(d, d0, rtol=0, atol=tol)
+    np.testing.assert_allclose(np.sort(d), np.sort(d0), rtol=0, atol=tol)
     for (dA, JA, labA), (dB, JB, labB) in (((d, J, labels), (d0, J0, labels0)),
                                            ((d0, J0, labels0), (d, J, labels))):  # fmt: skip
         index = {lab: i for i, lab in enumerate(labB) if lab}

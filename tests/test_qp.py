@@ -717,6 +717,19 @@ def test_repulsion_matches_khatib_field():
 
 needs_kernels = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba is not installed")
 
+# Collision rows enough for every pair below the influence distance: the comparisons of
+# two implementations then see the same set of rows (in the trackers' defined order, by
+# body pair). With fewer rows, which of two rows whose distances tie to rounding at the
+# cut is kept depends on the last bits of floating point, which differ between machines.
+ALL_ROWS = 64
+
+
+def _assert_no_cut(qp):
+    """The compiled tick's rows below the influence distance fill fewer than all rows."""
+    if qp._tracker is not None and qp._tracker.compiled:
+        below = int((qp._tracker._d < qp.params.influence_distance).sum())
+        assert below < qp.params.num_collision_rows
+
 
 def _tick_inputs(rng, k):
     """Random tick inputs (random_tick), with per-axis tubes on some ticks and desired
@@ -748,7 +761,9 @@ def test_compiled_rows_equal_numpy_rows(with_model, fixed):
     def make(**kw):
         if not with_model:
             return free_qp(**kw)
-        return BimanualQP(QPParams(hold_fixed_for_free_arm=fixed, **kw), MODEL)
+        return BimanualQP(
+            QPParams(hold_fixed_for_free_arm=fixed, num_collision_rows=ALL_ROWS, **kw), MODEL
+        )
 
     fast, slow = make(compiled=True), make(compiled=False)
     assert fast._compiled and not slow._compiled
@@ -773,6 +788,7 @@ def test_compiled_rows_equal_numpy_rows(with_model, fixed):
                     assert np.all(J[k_row, cols] == 0) == fixed
                     rows = fast._M[fast._row_coll, :14]  # the row is the QP's (in any order)
                     assert np.abs(rows - J[k_row]).max(axis=1).min() < 1e-9, lab
+        _assert_no_cut(fast)
         for name in ("_Q", "_b", "_L", "_U"):
             x, y = getattr(fast, name), getattr(slow, name)
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
@@ -934,15 +950,16 @@ def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
     """Without numba the default parameters build the rows in numpy and solve with OSQP
     and the refinement; the ticks equal the compiled ones (to the refinement's
     regularisation)."""
-    compiled = BimanualQP(QPParams(), MODEL)
+    compiled = BimanualQP(QPParams(num_collision_rows=ALL_ROWS), MODEL)
     monkeypatch.setattr(_kernels, "AVAILABLE", False)
-    fallback = BimanualQP(QPParams(), MODEL)
+    fallback = BimanualQP(QPParams(num_collision_rows=ALL_ROWS), MODEL)
     assert compiled._compiled and compiled._active_set and compiled._tracker.compiled
     assert not (fallback._compiled or fallback._active_set or fallback._tracker.compiled)
     rng = np.random.default_rng(36)
     for k in range(12):
         args = _tick_inputs(rng, k)
         a, b = compiled.solve(*args), fallback.solve(*args)
+        _assert_no_cut(compiled)
         assert a.ok == b.ok, (a.reason, b.reason)
         if a.ok and b.refined:
             np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-7)
@@ -955,18 +972,24 @@ def test_compiled_rows_equal_numpy_rows_when_collision_rows_are_out_of_reach():
     programs and solutions agree."""
     q_near, qR, qdot_prev, X = _diving_tick()
     tube, V = [(0.02, 0.01)] * 2, np.zeros((2, 6))
-    fast, slow = (BimanualQP(QPParams(compiled=c), MODEL) for c in (True, False))
+    fast, slow = (
+        BimanualQP(QPParams(compiled=c, num_collision_rows=ALL_ROWS), MODEL) for c in (True, False)
+    )
     q, qdot, replaced = np.array([q_near, qR]), qdot_prev, 0
     for _ in range(10):
         a, b = fast.solve(q[0], q[1], qdot, X, V, tube), slow.solve(q[0], q[1], qdot, X, V, tube)
         assert a.ok and b.ok, (a.reason, b.reason)
+        _assert_no_cut(fast)
         for name in ("_L", "_U", "_M"):
             x, y = getattr(fast, name), getattr(slow, name)
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
         np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
         d, J = MODEL.distance_constraints(*q, num_constraints=fast.params.num_collision_rows)
         need, out_of_reach = collision_rates(fast.params, d, J, qdot, fast._lo[:14], fast._hi[:14])
-        np.testing.assert_allclose(fast._L[fast._row_coll], need, rtol=0, atol=1e-12)
+        # distance_constraints orders its rows by distance, the QP's tracker by body pair.
+        np.testing.assert_allclose(
+            np.sort(fast._L[fast._row_coll]), np.sort(need), rtol=0, atol=1e-12
+        )
         replaced += int(out_of_reach.sum())
         qdot = a.qdot
         q = q + qdot.reshape(2, 7) * fast.params.dt

@@ -212,7 +212,7 @@ def collision_rows(
 ):  # fmt: skip
     """The tracker's rows (WorkcellCollisionModel._tick_rows, _rows_jacobian): per group
     of candidates its closest pair if below influence, the smallest len(d_out) of them
-    sorted by distance (stable), padded with ``influence`` and zero rows.
+    in the order of their groups, padded with ``influence`` and zero rows.
 
     P (3, 156) arm points; X_WB (4, 4) the board (has_board); samples_T (3, s) board
     samples in the board frame, corners_T (3, 8 nb) static box corners, box_t (nb, 3);
@@ -300,6 +300,17 @@ def collision_rows(
         sel_d[pos] = best
         sel_c[pos] = first
         groups_out[pos] = g
+    # The rows in a defined order: by group, not by distance (near-tied distances come
+    # out in either order on different machines, as last bits of floating point differ).
+    for i in range(1, count):
+        gi, di, ci = groups_out[i], sel_d[i], sel_c[i]
+        j = i
+        while j > 0 and groups_out[j - 1] > gi:
+            groups_out[j] = groups_out[j - 1]
+            sel_d[j] = sel_d[j - 1]
+            sel_c[j] = sel_c[j - 1]
+            j -= 1
+        groups_out[j], sel_d[j], sel_c[j] = gi, di, ci
     J_out[:, :] = 0.0
     loc = np.empty(3)
     grad = np.empty(3)
@@ -597,7 +608,10 @@ def qp_rows(
             a_d = max(a_d * inv_dt, COLL_DECEL_FLOOR)
             lb = max(lb, -math.sqrt(2.0 * par[P_COLL_BRAKE] * a_d * x))
         L[24 + k] = lb
-    out[1] = d[0] if K > 0 and d[0] < par[P_INFLUENCE] else np.inf
+    d_lo = np.inf
+    for k in range(K):
+        d_lo = min(d_lo, d[k])
+    out[1] = d_lo if d_lo < par[P_INFLUENCE] else np.inf
     # Cooperation rows.
     rc = 24 + K
     for r in range(6):

@@ -1615,7 +1615,9 @@ class WorkcellCollisionModel:
     ):
         """Rows from the candidates: per group (a body pair, or a box and a segment of
         points) its closest pair if below influence; the smallest ``num_constraints`` of
-        them (all if None), sorted by d (stable: groups in the order of the candidates).
+        them (all if None), in the order of their groups (not by d: near-tied distances
+        would come out in either order on machines whose floating point differs in the
+        last bits).
 
         Every candidate is a point p_A (a sphere centre, a board sample or a box corner)
         against a box B with axes R, centre t and half extents h, minus the radii r: a
@@ -1649,6 +1651,8 @@ class WorkcellCollisionModel:
         groups = groups.take(np.argsort(dmin.take(groups), kind="stable"))
         if num_constraints is not None:
             groups = groups[:num_constraints]
+        # A defined order, by group (near-tied distances can swap between machines).
+        groups = np.sort(groups)
         if len(groups) == 0:
             return np.zeros(0), np.zeros((3, 0, 3)), np.zeros((0, 2), dtype=int), groups
         # The first candidate of smallest distance in each chosen group.
@@ -1910,7 +1914,9 @@ class _TickCandidates:
 
 class DistanceConstraintTracker:
     """:meth:`WorkcellCollisionModel.distance_constraints` for a control loop: the same
-    rows, tick after tick, from a cache of candidate pairs.
+    rows, tick after tick, from a cache of candidate pairs, in a defined order (by body
+    pair, not by distance, so that the order does not depend on the last bits of the
+    distances).
 
     Most of the cost of one call of ``distance_constraints`` is finding the pairs below
     the influence distance among the ~5,000 sphere pairs and ~1,000 point-box pairs of

@@ -940,7 +940,7 @@ class BimanualQP:
                 gap = np.maximum(d - p.d_safe, 0.0)
                 need = np.maximum(need, -np.sqrt((2.0 * p.collision_brake_fraction) * a_d * gap))
             lb[self._row_coll] = need
-            d_min = float(d[0]) if d[0] < p.influence_distance else np.inf
+            d_min = float(d.min()) if d.min() < p.influence_distance else np.inf
         else:
             d_min = np.inf
 
