@@ -211,6 +211,7 @@ class SimulationDiagram:
     arm_instances: dict[str, str]
     station_grasps: dict[str, list[Grasp]]
     options: SimulationOptions = field(default_factory=SimulationOptions)
+    collision_model: WorkcellCollisionModel | None = None
 
 
 @dataclass
@@ -385,7 +386,12 @@ def MakeSimulationDiagram(
     if options.force_sample_period_s is not None:
         ff_period = min(ff_period, options.force_sample_period_s)
     feedforward = builder.AddNamedSystem("hold_feedforward", HoldFeedforward(period_s=ff_period))
-    logger = builder.AddNamedSystem("metrics_logger", MetricsLogger(station.plant(), arm_instances))
+    logger = builder.AddNamedSystem(
+        "metrics_logger",
+        MetricsLogger(
+            station.plant(), arm_instances, station.board_instance(), station.scene_graph()
+        ),
+    )
     sink = builder.AddNamedSystem(
         "log", VectorLogSink(ROW_SIZE, publish_period=options.log_period_s)
     )
@@ -439,6 +445,7 @@ def MakeSimulationDiagram(
     connect(planner.GetOutputPort("grasp_state"), logger.GetInputPort("grasp_state"))
     connect(station.GetOutputPort("body_poses"), logger.GetInputPort("body_poses"))
     connect(station.GetOutputPort("reaction_forces"), logger.GetInputPort("reaction_forces"))
+    connect(station.GetOutputPort("contact_results"), logger.GetInputPort("contact_results"))
     if controller.HasInputPort("finger_openings"):
         connect(
             planner.GetOutputPort("finger_openings"), controller.GetInputPort("finger_openings")
@@ -499,6 +506,7 @@ def MakeSimulationDiagram(
         arm_instances=arm_instances,
         station_grasps=station_grasps,
         options=options,
+        collision_model=collision_model,
     )
 
 
@@ -540,6 +548,8 @@ def SetInitialConditions(sim: SimulationDiagram, root_context) -> None:
             root_context, inst, plan.initial.q[arm], thickness if holding else OPEN_OPENING_M
         )
     station.SetBoardPose(root_context, RigidTransform(plan.initial.X_WB))
+    for arm, at_board in sim.timeline.gripper_at_board.items():
+        station.SetGripperBoardCollision(root_context, sim.arm_instances[arm], not at_board)
     welds = sim.timeline.welds_at(0.0)
     station.SetActiveGrasps(
         root_context,
@@ -586,6 +596,22 @@ def PlanLogArrays(plan: Plan, timeline: PlanTimeline) -> dict[str, np.ndarray]:
         "execution_end_s": np.array(timeline.execution_end_s),
         "weld_settle_s": np.array(metrics.WELD_SETTLE_S),
         "end_s": np.array(timeline.end_s),
+        "gripper_at_board_initial": np.array([timeline.gripper_at_board[a] for a in ARMS]),
+        "gripper_events": np.array(
+            [(t, ARMS.index(a), float(at)) for t, a, at in timeline.gripper_events], dtype=float
+        ).reshape(-1, 3),
+    }
+
+
+def WorkcellLogArrays(collision_model: WorkcellCollisionModel) -> dict[str, np.ndarray]:
+    """The workcell's static boxes and the board's size, for the clearances of
+    :func:`bimanual.core.metrics.compute_metrics`."""
+    boxes = collision_model.boxes
+    return {
+        "box_names": np.array([b.name for b in boxes], dtype=str),
+        "box_sizes": np.array([b.size for b in boxes], dtype=float).reshape(-1, 3),
+        "box_poses": np.array([b.X_WBox for b in boxes], dtype=float).reshape(-1, 4, 4),
+        "board_size": np.asarray(collision_model.board_size, dtype=float),
     }
 
 
@@ -645,7 +671,10 @@ def SimulatePlan(
     events: dict[float, list] = {}
     for t_event, arm, grasp_id, on in sim.timeline.weld_events:
         events.setdefault(t_event, []).append((arm, grasp_id, on))
-    stops |= set(events) | {end}
+    gripper_events: dict[float, list] = {}
+    for t_event, arm, at_board in sim.timeline.gripper_events:
+        gripper_events.setdefault(t_event, []).append((arm, at_board))
+    stops |= set(events) | set(gripper_events) | {end}
     from tqdm import tqdm
 
     abort = None
@@ -657,6 +686,10 @@ def SimulatePlan(
     with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress) as bar:
         for stop in sorted(stops):
             simulator.AdvanceTo(stop)
+            for arm, at_board in gripper_events.get(stop, []):
+                # A gripper at the board (grasping, holding, releasing) does not collide
+                # with it; a free one does.
+                station.SetGripperBoardCollision(context, sim.arm_instances[arm], not at_board)
             for arm, grasp_id, on in events.get(stop, []):
                 inst = sim.arm_instances[arm]
                 if on:
@@ -689,6 +722,9 @@ def SimulatePlan(
     log = {"t": log_data.sample_times().copy()}
     log.update(MetricsLogger.Split(log_data.data()))
     log.update(PlanLogArrays(plan, sim.timeline))
+    if sim.collision_model is not None:
+        log.update(WorkcellLogArrays(sim.collision_model))
+    log["body_names"] = np.array(sim.logger.BodyNames(), dtype=str)
     log["sim_end_s"] = np.array(sim_end)
     log["wall_time_s"] = np.array(wall)
     log["abort_reason"] = np.array("" if abort is None else abort)

@@ -11,8 +11,10 @@
   commanded opening and an optional feed-forward joint torque added;
 - grasps as weld constraints between ``panda_hand`` (at the TCP) and the board, one per
   declared (arm, grasp), switched on and off at run time with
-  :meth:`BimanualStation.SetGraspActive`. The hand and fingers of each arm do not collide
-  with the board: the weld models the grasp;
+  :meth:`BimanualStation.SetGraspActive`. A holding arm's gripper (link 7 to the fingers)
+  does not collide with the board: the weld models the grasp; a free one does, once its
+  filter is lifted in the context (:meth:`BimanualStation.SetGripperBoardCollision`; a
+  new context filters both);
 - Meshcat visualisation when a Meshcat is given (illustration, plus collision geometry
   hidden by default).
 
@@ -236,12 +238,17 @@ class BimanualStation(Diagram):
                 )
                 self._grasps[key] = grasp
 
-        # The weld is the grasp: the gripper does not collide with the board.
+        # The weld is the grasp: a holding gripper does not collide with the board. In the
+        # model (and so in a new context) both grippers are filtered against the board;
+        # SetGripperBoardCollision lifts the filter of a free gripper in one context.
         board_geometries = GeometrySet(plant.GetCollisionGeometriesForBody(board_body))
+        self._board_geometries = board_geometries
+        self._gripper_geometries: dict[str, GeometrySet] = {}
         for arm in self.arms:
             instance = plant.GetModelInstanceByName(arm)
             gripper = [plant.GetBodyByName(name, instance) for name in GRIPPER_BODIES]
             ids = [g for body in gripper for g in plant.GetCollisionGeometriesForBody(body)]
+            self._gripper_geometries[arm] = GeometrySet(ids)
             scene_graph.collision_filter_manager().Apply(
                 CollisionFilterDeclaration().ExcludeBetween(GeometrySet(ids), board_geometries)
             )
@@ -352,6 +359,9 @@ class BimanualStation(Diagram):
     def board_body(self):
         return self._board_body
 
+    def board_instance(self) -> ModelInstanceIndex:
+        return self._board_instance
+
     def control_plant(self, arm: str) -> MultibodyPlant:
         return self._control_plants[self._check_arm(arm)]
 
@@ -394,6 +404,22 @@ class BimanualStation(Diagram):
             for a, g in self._grasp_constraints:
                 if a == arm:
                     self.SetGraspActive(root_context, arm, g, g == grasp_id)
+
+    def SetGripperBoardCollision(self, root_context: Context, arm: str, collides: bool) -> None:
+        """Whether ``arm``'s gripper (:data:`bimanual.core.collision.GRIPPER_BODIES`: link 7,
+        link 8, the hand and the fingers) collides with the board in this context. A new
+        context has it filtered for both arms (a holding gripper: the weld is the grasp);
+        a free gripper should collide, so that a hand that runs into the board pushes it
+        and the contact shows in ``contact_results``."""
+        self._check_arm(arm)
+        sg_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
+        manager = self._scene_graph.collision_filter_manager(sg_context)
+        declaration = CollisionFilterDeclaration()
+        if collides:
+            declaration.AllowBetween(self._gripper_geometries[arm], self._board_geometries)
+        else:
+            declaration.ExcludeBetween(self._gripper_geometries[arm], self._board_geometries)
+        manager.Apply(declaration)
 
     def GetActiveGrasps(self, root_context: Context) -> dict[str, list[str]]:
         """The ids of the active grasps of each arm."""

@@ -139,7 +139,14 @@ def test_known_answers():
     assert m["qp_failed_ticks"] == 3
     assert m["sim_time_s"] == 3.0 and m["wall_time_s"] == 1.5
     assert m["realtime_rate"] == pytest.approx(2.0)
+    # Failed QP ticks count in the verdict; without them the run succeeds.
+    assert m["success"] is False and m["reason"].startswith("3 QP ticks failed")
+    log = synthetic_log()
+    log["qp_status"][:, 1] = 0
+    m = metrics.compute_metrics(log)
     assert m["success"] is True and m["reason"] is None
+    assert m["max_carry_tracking_error_m"] == 0.0 and m["max_reach_off_path_s"] == 0.0
+    assert all(m[f"contacts.{c}"] == 0 for c in metrics.CONTACT_CLASSES)
 
 
 def test_grasp_wrenches_invert_the_joint7_reaction():
@@ -227,3 +234,60 @@ def test_the_weld_switch_on_impulse_is_left_out_but_a_lasting_overload_is_not():
     log = synthetic_log()
     log["F_joint7_left"][0] = joint7_reaction(panda.Q_READY, 3 * W_MAX, X_WBASE["left"])
     assert metrics.compute_metrics(log)["max_grasp_load_utilisation"] == pytest.approx(0.5)
+
+
+def _quiet_log(**changes) -> dict:
+    """The synthetic log with no failed QP tick (so that it succeeds)."""
+    log = synthetic_log(**changes)
+    log["qp_status"][:, 1] = 0
+    return log
+
+
+def test_a_contact_fails_the_run_and_names_the_pair_and_the_time():
+    names = np.array(["world::world", "panda_left::panda_hand", "board::board"])
+    log = _quiet_log(body_names=names)
+    k = metrics.CONTACT_CLASSES.index("arm_board")
+    contacts = log["contacts"].reshape(len(T), len(metrics.CONTACT_CLASSES), 4)
+    contacts[:, :, 2:] = -1
+    contacts[120:125, k] = [1, 12.5, 1, 2]
+    contacts[122, k] = [2, 30.0, 1, 2]
+    log["contacts"] = contacts.reshape(len(T), -1)
+    m = metrics.compute_metrics(log)
+    assert m["contacts.arm_board"] == 5 and m["contacts.arm_table"] == 0
+    assert m["max_contact_force_N.arm_board"] == pytest.approx(30.0)
+    assert m["success"] is False
+    assert (
+        "unplanned contact (arm_board) between panda_left::panda_hand and board::board"
+        in (m["reason"])
+    )
+    assert "t = 1.20 s" in m["reason"]
+
+
+def test_a_two_arm_carry_off_its_path_fails():
+    log = _quiet_log()
+    log["grasp_state"][:, 1] = 1.0  # both hold during the carry (segment 0, t < 0.5 s)
+    log["F_joint7_right"][1:] = joint7_reaction(Q_RIGHT, 0.2 * W_MAX, X_WBASE["right"])
+    assert metrics.compute_metrics(log)["success"] is True
+    log["X_WTcp_right"][20, 2] += 0.012
+    m = metrics.compute_metrics(log)
+    assert m["max_carry_tracking_error_m"] == pytest.approx(0.012)
+    assert m["max_tracking_error_m.carry"] == pytest.approx(0.012)
+    assert m["success"] is False and "two-arm carry's TCP left its path by 12.0 mm" in m["reason"]
+
+
+def test_a_reach_held_off_its_path_fails_with_the_time():
+    log = _quiet_log(segment_kind=np.array(["reach", "operate"]))
+    log["grasp_state"][:, 1] = 0.0  # the right arm reaches during segment 0 (t < 0.5 s)
+    log["X_WTcp_right"][5:30, 0] += 0.03  # held 3 cm off for 0.25 s
+    m = metrics.compute_metrics(log)
+    assert m["max_reach_off_path_s"] == pytest.approx(0.25)
+    assert m["success"] is True
+    log = _quiet_log(segment_kind=np.array(["reach", "operate"]))
+    log["segment"][:] = np.where(T < 2.5, 0, 1)
+    log["segment_end_s"] = np.array([2.5, 3.0])
+    log["X_WTcp_right"][10:150, 0] += 0.03  # 1.4 s
+    m = metrics.compute_metrics(log)
+    assert m["max_reach_off_path_s"] == pytest.approx(1.4)
+    assert m["success"] is False
+    assert "right arm's reach (segment 0) was held off its path" in m["reason"]
+    assert "from t = 0.10 s" in m["reason"]

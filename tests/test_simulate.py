@@ -305,3 +305,86 @@ def test_simulation_warnings_name_what_the_paths_cannot_do(scenario):
     plan = hold_plan(scenario, task, carry_to=X1, carry_s=1.0)
     sim = MakeSimulationDiagram(plan, scenario)
     assert any("into the obstacle" in w for w in sim.promp_source.warnings())
+
+
+# Unplanned contacts -----------------------------------------------------------------------
+
+
+def _no_avoidance_options():
+    """Simulation options whose QP has no collision rows and no repulsion, and carries no
+    lift: nothing keeps the arms or the board clear, so what the plan asks for happens."""
+    from bimanual.core.qp import QPParams
+    from bimanual.simulate import SimulationOptions
+    from bimanual.systems.promp_source import PathOptions
+
+    return SimulationOptions(
+        qp_params=QPParams(num_collision_rows=0, eta_rep=0.0, d_safe=0.0),
+        paths=PathOptions(max_lift_m=0.0),
+    )
+
+
+def _reach_through_the_board(plan: Plan) -> Plan:
+    """The regrasp plan with its reach (segment 1) replaced by a joint path that pushes the
+    open right hand 6 cm into the board, along its approach axis, before it goes to the new
+    grasp."""
+    import dataclasses
+
+    from bimanual.core import kinematics
+
+    X_WBase = plan.X_WBase["right"]
+    seg, before = plan.segments[1], plan.segments[0]
+    X_WG0 = plan.initial.X_WB @ plan.initial.grasp["right"].X_BG
+    X_WG1 = seg.X_WB @ plan.segments[2].grasp["right"].X_BG
+    poses, q = [], []
+    for s in np.linspace(0.0, 1.0, 21):  # in along z_G and back out
+        X = X_WG0.copy()
+        X[:3, 3] += 0.06 * np.sin(np.pi * s) * X_WG0[:3, 2]
+        poses.append(X)
+    for s in np.linspace(0.0, 1.0, 21)[1:]:
+        X = X_WG0.copy()
+        X[:3, 3] = (1 - s) * X_WG0[:3, 3] + s * X_WG1[:3, 3]
+        poses.append(X)
+    q_prev = np.asarray(before.q["right"], dtype=float)
+    for X in poses:
+        q_prev, ok = kinematics.best_ik(np.linalg.inv(X_WBase) @ X, q_ref=q_prev, tie_rtol=1.0)
+        assert ok
+        q.append(q_prev)
+    q = np.array(q)
+    t = np.linspace(0.0, 4.0, len(q))
+    path = {"t": t, "q_left": np.repeat(before.q["left"][None], len(q), 0), "q_right": q}
+    segs = list(plan.segments)
+    segs[1] = dataclasses.replace(seg, q={"left": seg.q["left"], "right": q[-1]}, path=path)
+    segs[2] = dataclasses.replace(segs[2], q={"left": segs[2].q["left"], "right": q[-1]})
+    return dataclasses.replace(plan, segments=segs)
+
+
+def test_a_reach_that_drives_the_hand_through_the_board_fails_naming_the_pair(scenario):
+    """A free hand collides with the board (its filter is on only while it grasps, holds or
+    releases): driven into the board by a controller that does not avoid it, the contact
+    is recorded and fails the run, naming the hand and the board."""
+    plan = _reach_through_the_board(regrasp_plan())
+    result = SimulatePlan(plan, scenario, progress=False, options=_no_avoidance_options())
+    m = result.metrics
+    assert not m["success"]
+    assert m["contacts.arm_board"] > 0
+    assert "unplanned contact (arm_board) between panda_right::" in m["reason"]
+    assert "and board::board" in m["reason"]
+
+
+def test_a_carry_that_sweeps_the_board_into_the_obstacle_fails_naming_the_pair(scenario):
+    """A two-arm carry whose board ends 3 cm inside the obstacle (no lift, no avoidance)
+    records a board-obstacle contact and fails; the default controller, which keeps the
+    board clear, is held off its path instead, and fails as well."""
+    drill = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0, 0, -1.0], 0.4)
+    X_WB1 = scenario.board.initial_pose().GetAsMatrix4().copy()
+    X_WB1[2, 3] -= 0.2  # the board's underside 3 cm below the obstacle's top
+    plan = hold_plan(scenario, Task(BoardSpec(), None, (drill,)), carry_to=X_WB1, carry_s=2.0)
+    m = SimulatePlan(plan, scenario, progress=False, options=_no_avoidance_options()).metrics
+    assert not m["success"] and m["contacts.board_obstacle"] > 0
+    assert (
+        "unplanned contact (board_obstacle) between board::board and obstacle::" in m["reason"]
+        or "unplanned contact (board_obstacle) between obstacle::" in m["reason"]
+    )
+    m = SimulatePlan(plan, scenario, progress=False).metrics
+    assert not m["success"]
+    assert m["min_clearance_m.board_obstacle"] > -0.01

@@ -145,3 +145,39 @@ def test_one_arm_hold_after_release(scenario):
     assert result.max_torque_utilisation <= 1.0
     # The holding arm now carries the whole board: more torque than in the two-arm hold.
     assert result.torque_utilisation_per_arm["panda_left"] > 0.5
+
+
+def test_a_free_gripper_collides_with_the_board_only_once_its_filter_is_lifted(station, scenario):
+    """The right hand, free (no weld), placed 5 cm into the board's edge: after a step no
+    hand-board contact while its gripper is filtered against the board (as in a new
+    context: the weld is the grasp), a contact of its hand once SetGripperBoardCollision
+    lifts the filter. (A discrete plant reports the contacts of its last step.)"""
+    left, right = scenario.arms
+    grasps = DefaultHoldGrasps(scenario)
+    X_WB = scenario.board.initial_pose()
+    X_WG = X_WB @ RigidTransform(grasps[right].X_BG) @ RigidTransform([0.0, 0.0, 0.05])
+    q, ok = kinematics.best_ik((station.X_WBase(right).inverse() @ X_WG).GetAsMatrix4())
+    assert ok
+    plant, board = station.plant(), station.board_body().index()
+    found = {}
+    for lifted in (False, True):
+        simulator = Simulator(station)
+        context = simulator.get_mutable_context()
+        station.SetBoardPose(context, X_WB)
+        station.SetArmPositions(context, right, q, 0.08)
+        for arm in (left, right):
+            station.GetInputPort(f"{arm}.position_commanded").FixValue(
+                context, station.GetArmPositions(context, arm)
+            )
+        station.SetActiveGrasps(context, {left: None, right: None})
+        station.SetGripperBoardCollision(context, right, lifted)
+        simulator.AdvanceTo(0.002)
+        results = station.GetOutputPort("contact_results").Eval(context)
+        found[lifted] = set()
+        for k in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(k)
+            a, b = info.bodyA_index(), info.bodyB_index()
+            if board in (a, b):
+                found[lifted].add(plant.get_body(b if a == board else a).name())
+    assert found[False] == set()
+    assert "panda_hand" in found[True]

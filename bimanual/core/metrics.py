@@ -71,6 +71,25 @@ BOARD_DEVIATION_LIMIT_M = 0.005
 """Largest board deviation from its planned pose during operations [m]."""
 TORQUE_UTILISATION_LIMIT = 1.0
 GRASP_LOAD_UTILISATION_LIMIT = 1.0
+CARRY_TRACKING_LIMIT_M = 0.01
+"""Largest TCP position error from its path during a two-arm carry [m]."""
+REACH_OFF_PATH_M = 0.02
+"""A reaching TCP farther than this from its path [m] is held off it ..."""
+REACH_OFF_PATH_LIMIT_S = 1.0
+"""... and a reach may be held off its path for at most this long at a stretch [s]."""
+QP_FAILED_TICKS_LIMIT = 0
+"""QP ticks that may fail (the controller then brakes instead of following its path)."""
+CONTACT_CLASSES = (
+    "arm_arm",
+    "arm_self",
+    "arm_board",
+    "arm_table",
+    "arm_obstacle",
+    "board_table",
+    "board_obstacle",
+    "other",
+)
+"""The classes of contacts and clearances (as the simulation's MetricsLogger logs them)."""
 WELD_SETTLE_S = 0.04
 """Samples this soon after a weld switches on (from t = 0 for the initial welds) are left
 out of the torque and grasp load checks [s] (module docstring)."""
@@ -182,6 +201,158 @@ def _max(x: np.ndarray) -> float:
     return float(np.max(x)) if np.size(x) else float("nan")
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last + 1) of each run of True in a boolean array."""
+    mask = np.asarray(mask, dtype=bool)
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+def gripper_at_board(log: Mapping, t: np.ndarray) -> np.ndarray:
+    """Per sample (T, 2) whether each arm's gripper is at the board (grasping, holding or
+    releasing: its collisions with the board filtered), from the log's
+    ``gripper_at_board_initial`` (2,) and ``gripper_events`` (k, 3) [t, arm, at board];
+    without them, the welds' state (``grasp_state``)."""
+    if "gripper_events" not in log or "gripper_at_board_initial" not in log:
+        return np.asarray(log["grasp_state"]) > 0.5
+    out = np.empty((len(t), 2), dtype=bool)
+    out[:] = np.asarray(log["gripper_at_board_initial"], dtype=bool).reshape(1, 2)
+    for t_e, arm, at in np.asarray(log["gripper_events"], dtype=float).reshape(-1, 3):
+        out[t >= t_e - 1e-9, int(arm)] = bool(at)
+    return out
+
+
+def contact_metrics(log: Mapping, t: np.ndarray) -> tuple[dict, list[str]]:
+    """Contacts by class (:data:`CONTACT_CLASSES`) from the log's ``contacts`` (T, 32):
+    ``contacts.<class>`` the number of samples with a contact of that class,
+    ``max_contact_force_N.<class>`` the largest contact force [N]; and the verdict's
+    reasons: every class's first contact (the pair of bodies, the time, the force), none
+    of which the plan asked for (a holding gripper's contacts with the board are
+    filtered out by the simulation). Empty without a ``contacts`` field."""
+    if "contacts" not in log:
+        return {}, []
+    c = np.asarray(log["contacts"], dtype=float).reshape(len(t), len(CONTACT_CLASSES), 4)
+    names = [str(n) for n in np.asarray(log.get("body_names", np.array([], dtype=str)))]
+
+    def body(i: float) -> str:
+        i = int(i)
+        return names[i] if 0 <= i < len(names) else f"body {i}"
+
+    out, reasons = {}, []
+    for k, name in enumerate(CONTACT_CLASSES):
+        hit = c[:, k, 0] > 0
+        out[f"contacts.{name}"] = int(hit.sum())
+        out[f"max_contact_force_N.{name}"] = float(c[hit, k, 1].max()) if hit.any() else 0.0
+        if hit.any():
+            i = int(np.argmax(hit))
+            reasons.append(
+                f"unplanned contact ({name}) between {body(c[i, k, 2])} and "
+                f"{body(c[i, k, 3])} at t = {t[i]:.2f} s ({c[i, k, 1]:.1f} N; "
+                f"{int(hit.sum())} samples in all)"
+            )
+    return out, reasons
+
+
+def clearance_metrics(log: Mapping, t: np.ndarray, stride: int = 2) -> dict:
+    """The smallest clearance of each class [m] over the run (``min_clearance_m.<class>``,
+    the classes of :data:`CONTACT_CLASSES` but ``other``), from the logged joints and
+    board poses in the sphere model of :class:`bimanual.core.collision.
+    WorkcellCollisionModel` (every ``stride``-th sample); a gripper at the board is not
+    checked against it. Empty when the log lacks the workcell (``box_names``,
+    ``box_sizes``, ``box_poses``, ``board_size``)."""
+    need = ("box_names", "box_sizes", "box_poses", "board_size")
+    if not all(k in log for k in need):
+        return {}
+    from .collision import Box, WorkcellCollisionModel
+
+    boxes = [
+        Box(str(n), np.asarray(sz, float), np.asarray(X, float))
+        for n, sz, X in zip(log["box_names"], log["box_sizes"], log["box_poses"], strict=True)
+    ]
+    model = WorkcellCollisionModel(
+        np.asarray(log["board_size"], float), boxes, log["X_WBase_left"], log["X_WBase_right"]
+    )
+    idx = np.arange(0, len(t), max(1, int(stride)))
+    board = np.asarray(log["board_state"], dtype=float)[idx]
+    X_WB = np.tile(np.eye(4), (len(idx), 1, 1))
+    X_WB[:, :3, :3] = rotation_from_quat(board[:, :4])
+    X_WB[:, :3, 3] = board[:, 4:7]
+    at = gripper_at_board(log, t)[idx]
+    qL, qR = (np.asarray(log[f"q_{a}"], float)[idx] for a in ARMS)
+    wL, wR = (np.asarray(log[f"opening_{a}"], float)[idx] for a in ARMS)
+    lo = {name: np.inf for name in CONTACT_CLASSES if name != "other"}
+    for code in range(4):
+        sel = (at[:, 0].astype(int) + 2 * at[:, 1].astype(int)) == code
+        if not sel.any():
+            continue
+        held = tuple(a for i, a in enumerate(ARMS) if (code >> i) & 1)
+        D = model.min_distances(qL[sel], qR[sel], X_WB[sel], held, (wL[sel], wR[sel]))
+        for key, d in D.items():
+            a, _, b = key.partition("_")
+            if key == "left_right":
+                cls = "arm_arm"
+            elif b == "self":
+                cls = "arm_self"
+            elif a in ARMS:
+                cls = f"arm_{b}"
+            else:
+                cls = f"board_{b}"
+            if cls in lo and d.size:
+                lo[cls] = min(lo[cls], float(np.min(d)))
+    return {f"min_clearance_m.{k}": v for k, v in lo.items()}
+
+
+def tracking_metrics(log: Mapping, t: np.ndarray, seg: np.ndarray) -> tuple[dict, list[str]]:
+    """TCP tracking: ``max_tracking_error_m.<kind>`` per segment kind (both arms),
+    ``max_carry_tracking_error_m`` (two-arm carries), ``max_reach_off_path_s`` (the
+    longest stretch a reaching TCP spends more than :data:`REACH_OFF_PATH_M` from its
+    path); and the verdict's reasons: a two-arm carry whose TCPs leave their paths by
+    more than :data:`CARRY_TRACKING_LIMIT_M`, a reach held off its path for more than
+    :data:`REACH_OFF_PATH_LIMIT_S`."""
+    kinds = np.asarray(log["segment_kind"]).astype(str)
+    kind = kinds[np.minimum(seg, len(kinds) - 1)]
+    err = np.stack(
+        [
+            np.linalg.norm(
+                np.asarray(log[f"X_WTcp_{a}"])[:, :3] - np.asarray(log[f"pose_desired_{a}"])[:, :3],
+                axis=1,
+            )
+            for a in ARMS
+        ],
+        axis=1,
+    )
+    holds = np.asarray(log["grasp_state"]) > 0.5
+    out, reasons = {}, []
+    for k in ("carry", "reach", "operate", "release", "grasp"):
+        sel = kind == k
+        out[f"max_tracking_error_m.{k}"] = float(err[sel].max()) if sel.any() else 0.0
+    carry = (kind == "carry") & holds.all(axis=1)
+    worst = float(err[carry].max()) if carry.any() else 0.0
+    out["max_carry_tracking_error_m"] = worst
+    if worst > CARRY_TRACKING_LIMIT_M:
+        i = int(np.flatnonzero(carry)[np.argmax(err[carry].max(axis=1))])
+        reasons.append(
+            f"a two-arm carry's TCP left its path by {1e3 * worst:.1f} mm > "
+            f"{1e3 * CARRY_TRACKING_LIMIT_M:.0f} mm (segment {seg[i]}, t = {t[i]:.2f} s)"
+        )
+    longest, where = 0.0, None
+    for i, a in enumerate(ARMS):
+        off = (kind == "reach") & ~holds[:, i] & (err[:, i] > REACH_OFF_PATH_M)
+        for i0, i1 in _runs(off):
+            span = float(t[i1 - 1] - t[i0]) + (float(t[1] - t[0]) if len(t) > 1 else 0.0)
+            if span > longest:
+                longest, where = span, (a, i0, i1, float(err[i0:i1, i].max()))
+    out["max_reach_off_path_s"] = longest
+    if longest > REACH_OFF_PATH_LIMIT_S and where is not None:
+        a, i0, i1, e = where
+        reasons.append(
+            f"the {a} arm's reach (segment {seg[i0]}) was held off its path (more than "
+            f"{1e3 * REACH_OFF_PATH_M:.0f} mm, up to {1e3 * e:.1f} mm) for {longest:.2f} s "
+            f"> {REACH_OFF_PATH_LIMIT_S} s, from t = {t[i0]:.2f} s"
+        )
+    return out, reasons
+
+
 def compute_metrics(log: Mapping[str, np.ndarray]) -> dict:
     """The metrics of a simulated plan (module docstring) from its log."""
     t = np.asarray(log["t"], dtype=float)
@@ -255,6 +426,11 @@ def compute_metrics(log: Mapping[str, np.ndarray]) -> dict:
         p = np.asarray(log[f"X_WTcp_{arm}"])[:, :3]
         p_desired = np.asarray(log[f"pose_desired_{arm}"])[:, :3]
         m[f"max_tracking_error_m.{arm}"] = _max(np.linalg.norm(p - p_desired, axis=1))
+    tracking, tracking_reasons = tracking_metrics(log, t, seg)
+    m.update(tracking)
+    contacts, contact_reasons = contact_metrics(log, t)
+    m.update(contacts)
+    m.update(clearance_metrics(log, t))
     qp = np.asarray(log["qp_status"])
     m["qp_failed_ticks"] = int(qp[-1, 1]) if len(qp) else 0
     m["sim_time_s"] = sim_end
@@ -284,6 +460,12 @@ def compute_metrics(log: Mapping[str, np.ndarray]) -> dict:
     for key, limit, text in checks:
         if not m[key] <= limit:
             reasons.append(text.format(m[key], limit))
+    reasons += contact_reasons + tracking_reasons
+    if m["qp_failed_ticks"] > QP_FAILED_TICKS_LIMIT:
+        reasons.append(
+            f"{m['qp_failed_ticks']} QP ticks failed > {QP_FAILED_TICKS_LIMIT} (the controller "
+            "braked instead of following its path)"
+        )
     m["success"] = not reasons
     m["reason"] = "; ".join(reasons) if reasons else None
     return m

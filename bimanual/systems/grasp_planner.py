@@ -249,6 +249,11 @@ class PlanTimeline:
         operations: task indices of the operations the plan performs, in order.
         operation_windows: (n, 2) their windows [s] (the ForceSequencer's schedule).
         weld_events: (t [s], arm, grasp id, on) in time order, from t > 0.
+        gripper_events: (t [s], arm, at the board) in time order: a gripper is at the
+            board (its collisions with the board filtered, the weld being the grasp) from
+            the start of its ``grasp`` segment to the end of its ``release`` segment;
+            ``gripper_at_board`` gives the state at t = 0.
+        gripper_at_board: per plan arm, whether its gripper is at the board at t = 0.
         end_s: the end of the last segment [s].
         execution_end_s: the end of the last operation's window [s] (nan: none).
     """
@@ -270,6 +275,7 @@ class PlanTimeline:
         operations: list[int] = []
         windows: list[tuple[float, float]] = []
         events: list[tuple[float, str, str, bool]] = []
+        gripper_events: list[tuple[float, str, bool]] = []
         prev: Configuration = plan.initial
         for k, seg in enumerate(plan.segments):
             arm = _changed_arm(prev, seg, k)
@@ -315,7 +321,9 @@ class PlanTimeline:
                 weld_off = t + options.load_transfer_s
                 t = weld_off + max(float(seg.duration_s), options.gripper_s)
                 events.append((weld_off, arm, prev.grasp[arm].id, False))
+                gripper_events.append((t, arm, False))
             elif seg.kind == "grasp":
+                gripper_events.append((t, arm, True))
                 t += max(float(seg.duration_s), options.gripper_s)
                 events.append((t, arm, seg.grasp[arm].id, True))
             if seg.kind != "operate" and seg.operations:
@@ -339,6 +347,8 @@ class PlanTimeline:
         self.operations = tuple(operations)
         self.operation_windows = np.array(windows, dtype=float).reshape(-1, 2)
         self.weld_events = tuple(events)
+        self.gripper_events = tuple(gripper_events)
+        self.gripper_at_board = {a: plan.initial.grasp[a] is not None for a in ARMS}
         # The welds after each event, for welds_at.
         on = {a: (None if g is None else g.id) for a, g in plan.initial.grasp.items()}
         self._weld_times = [e[0] for e in events]

@@ -21,6 +21,7 @@
     - qp_status (optional, 0)
     - body_poses
     - reaction_forces
+    - contact_results (optional: no contacts logged)
     output_ports:
     - row
 
@@ -48,7 +49,19 @@ opening_left, _right     1   measured finger opening [m]
 pose_desired_left        7   desired TCP pose [p_W, quat wxyz] (ProMPTrajectorySource)
 pose_desired_right       7   the right arm's
 qp_status                3   the QPController's [ok, failed ticks, objective]
+contacts                32   per contact class of :data:`CONTACT_CLASSES` (8): [number
+                             of contacts, largest contact force [N], body A and body B
+                             (plant body indices) of that contact], from the plant's
+                             ``contact_results`` at the sample time
 =====================  ====  ==========================================================
+
+Contacts. A contact between two bodies is classed by what they belong to: an arm (its
+model instance), the board, or a static model (``table``, ``obstacle``):
+``arm_arm`` (the two arms), ``arm_self`` (two bodies of one arm), ``arm_board``,
+``arm_table``, ``arm_obstacle``, ``board_table``, ``board_obstacle``, ``other``. A
+holding gripper's contacts with the board are filtered out by the station (the weld is
+the grasp), so every logged contact is one the plan did not ask for.
+:meth:`MetricsLogger.BodyNames` names the body indices.
 
 The joint-7 reaction is the load of everything beyond joint 7: link 7, the hand, the
 fingers and, while the arm's weld is on, the board's pull on the hand
@@ -63,7 +76,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import ContactResults, MultibodyPlant
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from ..core.plan import ARMS
@@ -90,10 +104,23 @@ LOG_FIELDS: tuple[tuple[str, int], ...] = (
     ("pose_desired_left", 7),
     ("pose_desired_right", 7),
     ("qp_status", 3),
+    ("contacts", 32),
 )
 """The fields of a row, in order: (name, size)."""
 
 ROW_SIZE = sum(n for _, n in LOG_FIELDS)
+
+CONTACT_CLASSES: tuple[str, ...] = (
+    "arm_arm",
+    "arm_self",
+    "arm_board",
+    "arm_table",
+    "arm_obstacle",
+    "board_table",
+    "board_obstacle",
+    "other",
+)
+"""The classes of logged contacts (module docstring), in the order of the row."""
 
 
 def _slices() -> dict[str, slice]:
@@ -111,18 +138,45 @@ class MetricsLogger(LeafSystem):
     """One row of everything the metrics need (module docstring).
 
     Args:
-        plant: the station's plant (for the TCP bodies' and joint 7's indices).
+        plant: the station's plant (for the TCP bodies' and joint 7's indices, and the
+            bodies of the contacts).
         arm_instances: per plan arm ("left", "right"), its model instance name.
+        board_instance: the board's model instance (its contacts are the board's).
+        scene_graph: the plant's scene graph (needed only for hydroelastic contacts, to
+            find the bodies of their geometries).
     """
 
-    def __init__(self, plant: MultibodyPlant, arm_instances: Mapping[str, str]):
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        arm_instances: Mapping[str, str],
+        board_instance=None,
+        scene_graph=None,
+    ):
         super().__init__()
+        self._plant = plant
+        self._inspector = None if scene_graph is None else scene_graph.model_inspector()
         self._tcp_body = {}
         self._joint7 = {}
         for arm in ARMS:
             instance = plant.GetModelInstanceByName(arm_instances[arm])
             self._tcp_body[arm] = int(plant.GetBodyByName("panda_hand_tcp", instance).index())
             self._joint7[arm] = int(plant.GetJointByName("panda_joint7", instance).index())
+        # What each body belongs to: ("arm", name), ("board",) or ("static", model name).
+        arm_of = {plant.GetModelInstanceByName(arm_instances[a]): a for a in ARMS}
+        self._owner: list[tuple[str, str]] = []
+        self._body_names: list[str] = []
+        for i in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(i))
+            inst = body.model_instance()
+            model = plant.GetModelInstanceName(inst)
+            self._body_names.append(f"{model}::{body.name()}")
+            if inst in arm_of:
+                self._owner.append(("arm", arm_of[inst]))
+            elif board_instance is not None and inst == board_instance:
+                self._owner.append(("board", "board"))
+            else:
+                self._owner.append(("static", model))
         vec = self.DeclareVectorInputPort
         self._ports = {}
         for arm in ARMS:
@@ -145,7 +199,63 @@ class MetricsLogger(LeafSystem):
         self._reaction_forces = self.DeclareAbstractInputPort(
             "reaction_forces", AbstractValue.Make([SpatialForce()])
         )
+        self._contact_results = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults())
+        )
         self.DeclareVectorOutputPort("row", ROW_SIZE, self.CalcRow)
+
+    def BodyNames(self) -> list[str]:
+        """``"<model instance>::<body>"`` of every plant body, by body index."""
+        return list(self._body_names)
+
+    def ContactClass(self, body_a: int, body_b: int) -> str:
+        """The class (:data:`CONTACT_CLASSES`) of a contact between two plant bodies."""
+        (ka, na), (kb, nb) = self._owner[body_a], self._owner[body_b]
+        kinds = {ka, kb}
+        if kinds == {"arm"}:
+            return "arm_self" if na == nb else "arm_arm"
+        if kinds == {"arm", "board"}:
+            return "arm_board"
+        static = na if ka == "static" else nb
+        if ka == "static" and kb == "static":
+            return "other"
+        other = "arm" if "arm" in kinds else "board"
+        name = f"{other}_{static}"
+        return name if name in CONTACT_CLASSES else "other"
+
+    def _contacts(self, context: Context) -> np.ndarray:
+        """The contacts field of a row (module docstring)."""
+        out = np.zeros((len(CONTACT_CLASSES), 4))
+        out[:, 2:] = -1.0
+        if not self._contact_results.HasValue(context):
+            return out.reshape(-1)
+        results = self._contact_results.Eval(context)
+        found = []
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            found.append((int(info.bodyA_index()), int(info.bodyB_index()), info.contact_force()))
+        if results.num_hydroelastic_contacts():
+            inspector = self._inspector
+            if inspector is None:
+                raise RuntimeError(
+                    "hydroelastic contacts need the scene graph: make the MetricsLogger "
+                    "with scene_graph="
+                )
+            for i in range(results.num_hydroelastic_contacts()):
+                info = results.hydroelastic_contact_info(i)
+                surface = info.contact_surface()
+                a, b = (
+                    int(self._plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index())
+                    for g in (surface.id_M(), surface.id_N())
+                )
+                found.append((a, b, info.F_Ac_W().translational()))
+        for a, b, force in found:
+            k = CONTACT_CLASSES.index(self.ContactClass(a, b))
+            f = float(np.linalg.norm(force))
+            out[k, 0] += 1.0
+            if out[k, 0] == 1.0 or f > out[k, 1]:
+                out[k, 1:] = (f, a, b)
+        return out.reshape(-1)
 
     @staticmethod
     def Split(data: np.ndarray) -> dict[str, np.ndarray]:
@@ -188,4 +298,5 @@ class MetricsLogger(LeafSystem):
             row[S[f"X_WTcp_{arm}"]] = np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
             F = forces[self._joint7[arm]]
             row[S[f"F_joint7_{arm}"]] = np.r_[F.rotational(), F.translational()]
+        row[S["contacts"]] = self._contacts(context)
         output.SetFromVector(row)
