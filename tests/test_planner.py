@@ -211,6 +211,21 @@ def test_impossible_force_names_the_operation(pmap):
     assert info.value.best_u > 1.0
 
 
+def test_no_plan_reports_the_best_utilisation_not_a_bound(pmap):
+    """The stability screening's lower bound decides that a configuration is unstable;
+    the best utilisation the error reports is the LP's optimum, as without screening."""
+    task = task_of(drill("heavy", 0.0, 0.0, force=151.0))
+    best = {}
+    for screen in (True, False):
+        params = replace(FAST, candidates=replace(FAST.candidates, screen_stability=screen))
+        with pytest.raises(NoPlanError, match="operation 'heavy'") as info:
+            plan_task(task, params=params, performance_map=pmap)
+        best[screen] = info.value.best_u
+    assert 1.0 < best[False] < 10.0
+    assert best[True] == pytest.approx(best[False], rel=1e-4)
+    assert f"best utilisation {best[False]:.3f}" in str(info.value)
+
+
 def test_unknown_planner():
     with pytest.raises(PlannerError, match="unknown planner 'nope'"):
         get_planner("nope")

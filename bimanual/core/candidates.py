@@ -528,7 +528,8 @@ def refine_stability(
     ``(m_idx[i], n_idx[i])`` that a bound decided (``cs.exact`` False); ``cs.stable`` is
     unchanged (the bounds are rigorous). A stable pair keeps its feasible point's
     certificate if the LP's is not better (the IPM's u is within its tolerance of the
-    optimum, the bound's may equal it)."""
+    optimum, the bound's may equal it); an unstable pair's u, a lower bound, is replaced
+    by the LP's."""
     m_idx, n_idx = np.asarray(m_idx, dtype=int), np.asarray(n_idx, dtype=int)
     todo = ~cs.exact[m_idx, n_idx]
     wrench = np.array([op.wrench_B() for op in operations]).reshape(-1, 6)
@@ -558,8 +559,8 @@ def _solve_two_arm(cs, workcell, wrench, m_idx, n_idx, keep_better=False) -> Non
         **_stability_common(workcell),
     )
     take = np.ones(len(n_idx), dtype=bool)
-    if keep_better:
-        take = ~(res.u > cs.u[m_idx, n_idx])
+    if keep_better:  # only a stable pair's u is a feasible point's (an upper bound)
+        take = ~(res.u > cs.u[m_idx, n_idx]) | ~cs.stable[m_idx, n_idx]
     m, n = m_idx[take], n_idx[take]
     cs.u[m, n], cs.w_G[m, n], cs.tau[m, n] = res.u[take], res.w_G[take], res.tau[take]
     cs.exact[m_idx, n_idx] = True
