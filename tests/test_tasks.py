@@ -549,3 +549,153 @@ def test_cli_subprocess_bad_kind_and_seed_write_nothing(tmp_path):
         assert proc.stdout == ""
         assert not out.exists()
         assert list(tmp_path.iterdir()) == []
+
+
+# Hostile and large files ------------------------------------------------------------------
+
+_HEAD = ["board: {size_m: [0.6, 0.4, 0.02], mass_kg: 2.4}", "seed: null"]
+_DRILL = [
+    "  - id: d0",
+    "    kind: drill",
+    "    point_B: [0.0, 0.0, 0.01]",
+    "    force_B: [0.0, 0.0, -10.0]",
+    "    torque_B: [0.0, 0.0, 0.0]",
+    "    duration_s: 1.0",
+]
+
+
+def _alias_bomb(indent: str, levels: int = 9, width: int = 10) -> list[str]:
+    """Extra fields a0 .. a<levels-1>, each a list of ``width`` aliases of the one before:
+    ``width ** levels`` strings once expanded (1.5 KB of text)."""
+    lines = [f"{indent}a0: &a0 [" + ", ".join(["lol"] * width) + "]"]
+    for i in range(1, levels):
+        lines.append(f"{indent}a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]")
+    return lines
+
+
+@pytest.mark.parametrize("where", ["task", "operation"])
+def test_an_alias_bomb_is_refused_from_its_structure(where):
+    """Nine levels of ten aliases each (10^9 strings expanded): refused from the parsed
+    node graph before anything is built, so with next to no memory."""
+    import tracemalloc
+
+    if where == "task":
+        text = "\n".join([*_HEAD, *_alias_bomb(""), "operations:", *_DRILL])
+    else:
+        text = "\n".join([*_HEAD, "operations:", *_DRILL, *_alias_bomb("    ")])
+    assert len(text) < 2000
+    tracemalloc.start()
+    try:
+        with pytest.raises(TaskError, match="alias") as info:
+            loads_task(text, "bomb.yaml")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert str(info.value).startswith("bomb.yaml: ")
+    assert peak < 20e6
+
+
+def test_recursive_and_deeply_nested_yaml_is_refused():
+    recursive = "\n".join([*_HEAD, "loop: &a [1, *a]", "operations:", *_DRILL])
+    with pytest.raises(TaskError, match="alias refers to a value that contains it"):
+        loads_task(recursive)
+    deep = "\n".join([*_HEAD, "deep: " + "[" * 60 + "]" * 60, "operations:", *_DRILL])
+    with pytest.raises(TaskError, match="nested more than"):
+        loads_task(deep)
+
+
+def test_values_that_a_plan_file_cannot_carry_are_refused_or_read_as_text():
+    """A task holds only what JSON holds too (a plan file carries its task): dates are read
+    as the strings they are written as, binary data and values of the wrong tag are
+    refused."""
+    text = "\n".join([*_HEAD, "made: 2024-05-01", "operations:", *_DRILL])
+    assert loads_task(text).metadata == {"made": "2024-05-01"}
+    for extra in ("blob: !!binary aGVsbG8=", "x: !!float abc", "t: !!timestamp nope"):
+        with pytest.raises(TaskError):
+            loads_task("\n".join([*_HEAD, extra, "operations:", *_DRILL]))
+
+
+def test_scalar_extra_fields_of_an_operation_round_trip(tmp_path):
+    """An operation's extra scalar field (``colour: red``) was written followed by YAML's
+    end-of-document marker; the file could not be read back."""
+    text = "\n".join([*_HEAD, "operations:", *_DRILL, "    colour: red", "    note: '...'"])
+    task = loads_task(text)
+    assert task.operations[0].metadata == {"colour": "red", "note": "..."}
+    assert loads_task(dump_task(task)) == task
+    assert load_task(save_task(task, tmp_path / "t.yaml")) == task
+
+
+_keys = st.text(min_size=1, max_size=8).filter(lambda k: k not in ("board", "seed", "operations"))
+_scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.text(max_size=12),
+)
+_values = st.recursive(
+    _scalars,
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(_keys, inner, max_size=3),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(
+    task_extra=st.dictionaries(_keys, _values, max_size=3),
+    op_extra=_values,
+    op_id=st.text(min_size=1, max_size=6),
+)
+def test_any_extra_fields_round_trip_through_task_and_plan_files(task_extra, op_extra, op_id):
+    """Ids and extra fields of any JSON-able value (strings with line breaks, quotes, YAML
+    markers, control characters, ``1e5``) survive the task file and the plan file's JSON."""
+    import json
+
+    from bimanual.core.tasks import task_from_data, task_to_data
+
+    op = _op(id=op_id, metadata={"extra": op_extra})
+    task = Task(BoardSpec(), None, (op,), task_extra)
+    assert loads_task(dump_task(task)) == task
+    assert task_from_data(json.loads(json.dumps(task_to_data(task)))) == task
+
+
+def test_too_many_operations_are_refused():
+    """1,000 operations (planning them took minutes and gigabytes) are refused at once."""
+    line = "  - {id: o%d, kind: cut, point_B: [0, 0, 0], force_B: [0, 0, 0], torque_B: [0, 0, 0], duration_s: 1}"  # noqa: E501
+    text = "\n".join([*_HEAD, "operations:", *(line % i for i in range(1000))])
+    with pytest.raises(TaskError, match="1000 operations, more than the limit of"):
+        loads_task(text, "many.yaml")
+    ops = tuple(_op(id=f"o{i}") for i in range(1000))
+    with pytest.raises(TaskError, match="more than the limit of"):
+        Task(BoardSpec(), None, ops)
+    from bimanual.limits import MAX_OPERATIONS
+
+    assert len(Task(BoardSpec(), None, ops[:MAX_OPERATIONS])) == MAX_OPERATIONS
+    with pytest.raises(TaskError, match="limit"):
+        Task(BoardSpec(), None, ops[: MAX_OPERATIONS + 1])
+
+
+def test_a_large_task_file_is_refused_unread(tmp_path):
+    """A file over the size limit is refused from its size: nothing of it is read."""
+    import tracemalloc
+
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as f:
+        f.truncate(64 << 20)  # sparse: 64 MiB of zeros
+    tracemalloc.start()
+    try:
+        with pytest.raises(TaskError, match="more than the limit of"):
+            load_task(big)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20
+
+
+def test_task_files_are_read_with_libyaml_where_pyyaml_has_it():
+    from bimanual.core import tasks
+
+    if not yaml.__with_libyaml__:
+        pytest.skip("PyYAML without libyaml")
+    assert issubclass(tasks._Loader, yaml.CSafeLoader)
+    assert load_task(EXAMPLE).operations[1].metadata == {"bit_diameter_m": 0.006}

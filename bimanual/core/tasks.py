@@ -72,7 +72,6 @@ the end (:func:`schedule_lookup`), so the simulated board sees no impulse.
 
 from __future__ import annotations
 
-import datetime
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -83,7 +82,8 @@ import numpy as np
 import yaml
 
 from ..errors import BimanualError, OutputError
-from ..io import atomic_write_text
+from ..io import SafeLoader, atomic_write_text, load_yaml, read_text
+from ..limits import MAX_NESTING, MAX_OPERATIONS, MAX_TASK_FILE_BYTES, MAX_YAML_NODES
 from .statics import wrench_about_origin
 
 KINDS = ("cut", "drill")
@@ -139,29 +139,48 @@ def _vec3(value, what: str) -> np.ndarray:
     return v
 
 
-def _plain(value, what: str):
-    """``value`` as plain YAML data (dict with str keys, list, str, int, float, bool, None,
-    dates), copied, so that a task equals its own round trip through a file."""
-    if value is None or isinstance(value, bool | str | bytes | datetime.date):
+def _text(value: str, what: str) -> str:
+    """``value`` if it can be written as UTF-8 (no lone surrogates)."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise TaskError(f"{what}: text that is not valid Unicode: {value!r}") from None
+    return value
+
+
+def _plain(value, what: str, depth: int = 0):
+    """``value`` as plain data that both YAML and JSON hold exactly (mappings with string
+    keys, lists, strings, integers, finite floats, booleans, None), copied, so that a task
+    equals its own round trip through a task file or a plan file; nested at most
+    :data:`~bimanual.limits.MAX_NESTING` deep."""
+    if depth > MAX_NESTING:
+        raise TaskError(f"{what}: metadata nested more than {MAX_NESTING} levels deep")
+    if value is None or isinstance(value, bool):
         return value
+    if isinstance(value, str):
+        return _text(value, what)
     if isinstance(value, np.bool_):
         return bool(value)
     if isinstance(value, int | np.integer):
         return int(value)
     if isinstance(value, float | np.floating):
+        if not math.isfinite(value):
+            raise TaskError(f"{what}: metadata numbers must be finite, got {value}")
         return float(value)
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist(), what)
+        return _plain(value.tolist(), what, depth)
     if isinstance(value, Mapping):
         out = {}
         for k, v in value.items():
             if not isinstance(k, str):
                 raise TaskError(f"{what}: keys must be strings, got {k!r}")
-            out[k] = _plain(v, f"{what}.{k}")
+            out[_text(k, what)] = _plain(v, f"{what}.{k}", depth + 1)
         return out
     if isinstance(value, list | tuple):
-        return [_plain(v, what) for v in value]
-    raise TaskError(f"{what}: cannot store a {type(value).__name__} in a task file")
+        return [_plain(v, what, depth + 1) for v in value]
+    raise TaskError(
+        f"{what}: cannot store a {type(value).__name__} in a task file (write it as a string)"
+    )
 
 
 def _metadata(value, reserved: Sequence[str], what: str) -> dict:
@@ -269,6 +288,7 @@ class Operation:
     def __post_init__(self):
         if not isinstance(self.id, str) or not self.id:
             raise TaskError(f"operation id must be a non-empty string, got {self.id!r}")
+        _text(self.id, "operation id")
         where = f"operation {self.id!r}"
         if self.kind not in KINDS:
             raise TaskError(f"{where}: field 'kind' must be one of {KINDS}, got {self.kind!r}")
@@ -361,6 +381,8 @@ class Task:
         ops = tuple(self.operations)
         if not ops:
             raise TaskError("field 'operations': a task needs at least one operation")
+        if len(ops) > MAX_OPERATIONS:
+            raise TaskError(_too_many(len(ops)))
         first: dict[str, int] = {}
         hx, hy, hz = self.board.half_extents_m
         for i, op in enumerate(ops):
@@ -416,36 +438,99 @@ class Task:
 # Reading and writing -------------------------------------------------------------------
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads YAML 1.2 floats without a dot (``1e-3``) as numbers."""
+class _Loader(SafeLoader):
+    """The safe YAML loader (libyaml's C parser where PyYAML has it) that also reads YAML
+    1.2 floats without a dot (``1e-3``) as numbers and reads dates as strings (a task
+    holds only what JSON holds too, so that a plan file can carry it)."""
 
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+class _Dumper(yaml.SafeDumper):
+    """SafeDumper that quotes the strings :class:`_Loader` would read as floats (``1e5``)."""
+
+
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
+    for first, resolvers in SafeLoader.yaml_implicit_resolvers.items()
+}
+for _cls in (_Loader, _Dumper):
+    _cls.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"),
+    )
+
+
+def _too_many(n: int) -> str:
+    return (
+        f"field 'operations': {n} operations, more than the limit of {MAX_OPERATIONS} "
+        "(bimanual.limits.MAX_OPERATIONS)"
+    )
+
+
+def _check_size(raw, source: str) -> None:
+    """At most MAX_YAML_NODES values nested at most MAX_NESTING deep, aliases (shared
+    objects) counted each time (iterative: data from JSON is not checked otherwise)."""
+    n, stack = 0, [(raw, 0)]
+    while stack:
+        value, depth = stack.pop()
+        n += 1
+        if n > MAX_YAML_NODES:
+            raise TaskError(f"{source}: more than {MAX_YAML_NODES:,} values in the task")
+        if depth > MAX_NESTING:
+            raise TaskError(f"{source}: the task is nested more than {MAX_NESTING} levels deep")
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1) for v in value.values())
+        elif isinstance(value, list):
+            stack.extend((v, depth + 1) for v in value)
 
 
 def loads_task(text: str, source: str = "<string>") -> Task:
     """Parses a task from YAML ``text``; ``source`` names it in error messages.
 
+    The text may hold at most :data:`~bimanual.limits.MAX_TASK_FILE_BYTES` characters and,
+    with every alias expanded, :data:`~bimanual.limits.MAX_YAML_NODES` values nested at
+    most :data:`~bimanual.limits.MAX_NESTING` deep (checked before it is built, so an
+    alias bomb is refused at once, :func:`bimanual.io.load_yaml`).
+
     Raises:
-        TaskError: not YAML, or a field is missing or wrong: an unknown kind, a
-            non-finite number, a vector without 3 components, a point outside the board,
-            a duration <= 0, duplicate ids, a board size or mass <= 0, no operations.
-            The message names ``source``, the operation (its id, or its index ``#i``
-            when it has none) and the field.
+        TaskError: not YAML, over a limit, or a field is missing or wrong: an unknown
+            kind, a non-finite number, a vector without 3 components, a point outside the
+            board, a duration <= 0, duplicate ids, a board size or mass <= 0, no
+            operations, more than :data:`~bimanual.limits.MAX_OPERATIONS`. The message
+            names ``source``, the operation (its id, or its index ``#i`` when it has
+            none) and the field.
     """
-    try:
-        raw = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as e:
-        raise TaskError(f"{source}: not valid YAML: {e}") from None
+    if not isinstance(text, str):
+        raise TaskError(f"{source}: expected YAML text, got {type(text).__name__}")
+    if len(text) > MAX_TASK_FILE_BYTES:
+        raise TaskError(
+            f"{source}: {len(text):,} characters, more than the limit of "
+            f"{MAX_TASK_FILE_BYTES:,} (bimanual.limits.MAX_TASK_FILE_BYTES)"
+        )
+    raw = load_yaml(
+        text,
+        _Loader,
+        source=source,
+        error=TaskError,
+        max_nodes=MAX_YAML_NODES,
+        max_depth=MAX_NESTING,
+    )
+    return task_from_data(raw, source)
+
+
+def task_from_data(raw, source: str = "<data>") -> Task:
+    """A task from plain data: the mapping a task file holds (the ``task`` field of a
+    plan file); the checks of :func:`loads_task`.
+
+    Raises:
+        TaskError: as :func:`loads_task`.
+    """
     if not isinstance(raw, dict):
         raise TaskError(
             f"{source}: expected a mapping with fields {list(TASK_FIELDS)}, "
             f"got {type(raw).__name__}"
         )
+    _check_size(raw, source)
     for name in ("board", "operations"):
         if name not in raw:
             raise TaskError(f"{source}: missing field '{name}'")
@@ -467,13 +552,15 @@ def loads_task(text: str, source: str = "<string>") -> Task:
         raise TaskError(f"{source}: field 'operations' must be a list of operations")
     if not ops_raw:
         raise TaskError(f"{source}: field 'operations': a task needs at least one operation")
+    if len(ops_raw) > MAX_OPERATIONS:
+        raise TaskError(f"{source}: {_too_many(len(ops_raw))}")
 
     try:
         board = BoardSpec(size_m=board_raw["size_m"], mass_kg=board_raw["mass_kg"])
         operations = []
         for i, op_raw in enumerate(ops_raw):
             if not isinstance(op_raw, dict):
-                raise TaskError(f"operation #{i}: expected a mapping, got {op_raw!r}")
+                raise TaskError(f"operation #{i}: expected a mapping, got {op_raw!r:.60}")
             if "id" not in op_raw:
                 raise TaskError(f"operation #{i}: missing field 'id'")
             op_id = op_raw["id"]
@@ -505,26 +592,56 @@ def loads_task(text: str, source: str = "<string>") -> Task:
 
 
 def load_task(path: str | Path) -> Task:
-    """Reads the task file ``path`` (see :func:`loads_task` for the checks)."""
+    """Reads the task file ``path`` (at most :data:`~bimanual.limits.MAX_TASK_FILE_BYTES`;
+    see :func:`loads_task` for the checks)."""
     path = Path(path)
-    if not path.is_file():
-        raise TaskError(f"{path}: no such task file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise TaskError(f"{path}: cannot read: {e}") from None
+    text = read_text(path, MAX_TASK_FILE_BYTES, TaskError, what="task file")
     return loads_task(text, source=str(path))
 
 
+def task_to_data(task: Task) -> dict:
+    """The task as plain data (what its file holds, in the same order):
+    ``task_from_data(task_to_data(task)) == task``."""
+    return {
+        "board": {"size_m": task.board.size_m.tolist(), "mass_kg": task.board.mass_kg},
+        "seed": task.seed,
+        **{k: _plain(v, "metadata") for k, v in task.metadata.items()},
+        "operations": [
+            {
+                "id": op.id,
+                "kind": op.kind,
+                "point_B": op.point_B.tolist(),
+                "force_B": op.force_B.tolist(),
+                "torque_B": op.torque_B.tolist(),
+                "duration_s": op.duration_s,
+                **{k: _plain(v, "metadata") for k, v in op.metadata.items()},
+            }
+            for op in task.operations
+        ],
+    }
+
+
 def _flow(value) -> str:
-    """``value`` in YAML flow style on one line (floats with repr precision)."""
-    text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=2**31)
+    """A list of numbers in YAML flow style on one line (floats with repr precision)."""
+    text = yaml.dump(value, Dumper=_Dumper, default_flow_style=True, sort_keys=False, width=2**31)
     return text.strip()
 
 
-def _scalar(value) -> str:
-    """A scalar in YAML, quoted where YAML needs it."""
-    return _flow([value])[1:-1]
+def _block(key: str, value, indent: str, first: str | None = None) -> list[str]:
+    """``key: value`` in YAML block style, as lines indented by ``indent`` (the first
+    line by ``first``): any scalar (a multi-line or oddly quoted string too) or
+    collection, as PyYAML writes it, which its reader reads back exactly."""
+    text = yaml.dump(
+        {key: value},
+        Dumper=_Dumper,
+        default_flow_style=None if isinstance(value, dict | list) and value else False,
+        sort_keys=False,
+        width=100,
+    )  # non-ASCII escaped: PyYAML's emitter garbles some characters written raw (U+0085)
+    lines = [indent + line if line else line for line in text.rstrip("\n").split("\n")]
+    if first is not None:
+        lines[0] = first + lines[0][len(indent) :]
+    return lines
 
 
 def dump_task(task: Task) -> str:
@@ -538,28 +655,22 @@ def dump_task(task: Task) -> str:
         "# top face; point_B [m], force_B [N], torque_B [N m]: what the tool applies to the",
         "# board, in B; duration_s [s].",
         "board: " + _flow({"size_m": task.board.size_m.tolist(), "mass_kg": task.board.mass_kg}),
-        "seed: " + _scalar(task.seed),
+        *_block("seed", task.seed, ""),
     ]
     for key, value in task.metadata.items():
-        if not isinstance(value, dict | list):
-            lines.append(f"{_scalar(key)}: {_scalar(value)}")
-            continue
-        lines.append(
-            yaml.safe_dump(
-                {key: value}, default_flow_style=None, sort_keys=False, width=100
-            ).rstrip("\n")
-        )
+        lines += _block(key, value, "")
     lines.append("operations:")
     for op in task.operations:
         lines += [
-            f"  - id: {_scalar(op.id)}",
-            f"    kind: {_scalar(op.kind)}",
+            *_block("id", op.id, "    ", first="  - "),
+            *_block("kind", op.kind, "    "),
             f"    point_B: {_flow(op.point_B.tolist())}",
             f"    force_B: {_flow(op.force_B.tolist())}",
             f"    torque_B: {_flow(op.torque_B.tolist())}",
-            f"    duration_s: {_scalar(op.duration_s)}",
+            *_block("duration_s", op.duration_s, "    "),
         ]
-        lines += [f"    {_scalar(k)}: {_flow(v)}" for k, v in op.metadata.items()]
+        for key, value in op.metadata.items():
+            lines += _block(key, value, "    ")
     return "\n".join(lines) + "\n"
 
 
@@ -572,11 +683,7 @@ def save_task(task: Task, path: str | Path) -> Path:
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{path}: is a folder, not a task file")
-    text = dump_task(task)
-    try:
-        return atomic_write_text(path, text)
-    except OSError as e:
-        raise OutputError(f"{path}: cannot write: {e.strerror or e}") from None
+    return atomic_write_text(path, dump_task(task))
 
 
 # Generators ----------------------------------------------------------------------------
