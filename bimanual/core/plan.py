@@ -67,10 +67,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from bimanual.core.tasks import Task, dump_task, loads_task
+from bimanual.core.tasks import Task, TaskError, task_from_data, task_to_data
 from bimanual.errors import BimanualError
+from bimanual.limits import MAX_PLAN_FILE_BYTES
 
 FORMAT = "bimanual-plan"
 VERSION = 1
@@ -102,7 +102,7 @@ def pose_from_json(d, where: str) -> np.ndarray:
     from pytransform3d.rotations import matrix_from_quaternion
 
     if not isinstance(d, dict) or set(d) != {"p", "quat_wxyz"}:
-        raise PlanError(f"{where}: a pose must be {{'p': [3], 'quat_wxyz': [4]}}, got {d!r}")
+        raise PlanError(f"{where}: a pose must be {{'p': [3], 'quat_wxyz': [4]}}, got {_short(d)}")
     p = _vector(d["p"], 3, f"{where}.p")
     q = _vector(d["quat_wxyz"], 4, f"{where}.quat_wxyz")
     n = np.linalg.norm(q)
@@ -115,13 +115,39 @@ def pose_from_json(d, where: str) -> np.ndarray:
 
 
 def _vector(value, n: int, where: str) -> np.ndarray:
+    if not isinstance(value, list | tuple | np.ndarray) or not all(
+        isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+        for x in (value.tolist() if isinstance(value, np.ndarray) else value)
+    ):
+        raise PlanError(f"{where}: expected {n} numbers, got {_short(value)}")
     try:
         v = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise PlanError(f"{where}: expected {n} numbers, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise PlanError(f"{where}: expected {n} numbers, got {_short(value)}") from None
     if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise PlanError(f"{where}: expected {n} finite numbers, got {value!r}")
+        raise PlanError(f"{where}: expected {n} finite numbers, got {_short(value)}")
     return v
+
+
+def _short(value, n: int = 60) -> str:
+    """``repr(value)`` cut to ``n`` characters (a message stays one short line)."""
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _object(value, where: str, what: str = "an object") -> dict:
+    if not isinstance(value, dict):
+        raise PlanError(f"{where}: must be {what}, got {_short(value)}")
+    return value
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise PlanError(f"{where}: not a number: {_short(value)}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise PlanError(f"{where}: number out of range: {_short(value)}") from None
 
 
 def _list(v) -> list[float] | None:
@@ -244,7 +270,7 @@ class Plan:
         return {
             "format": FORMAT,
             "version": VERSION,
-            "task": yaml.safe_load(dump_task(self.task)),
+            "task": task_to_data(self.task),
             "scenario": dict(self.scenario),
             "X_WBase": {a: pose_to_json(self.X_WBase[a]) for a in ARMS},
             "gripper": {"w_min": _list(self.w_min), "w_max": _list(self.w_max)},
@@ -265,24 +291,29 @@ class Plan:
 
     @classmethod
     def from_json(cls, d, source: str = "<plan>") -> Plan:
+        """The plan of the JSON object ``d`` (module docstring).
+
+        Raises:
+            PlanError: a field is missing or has the wrong type or value; the message
+                names ``source`` and the field.
+        """
         if not isinstance(d, dict):
             raise PlanError(f"{source}: a plan must be a JSON object")
         if d.get("format") != FORMAT:
             raise PlanError(f"{source}: not a plan file (field 'format' is not {FORMAT!r})")
         if d.get("version") != VERSION:
-            raise PlanError(f"{source}: unsupported plan version {d.get('version')!r}")
+            raise PlanError(f"{source}: unsupported plan version {_short(d.get('version'))}")
         required = ("task", "X_WBase", "gripper", "tau_max", "initial", "segments")
         for key in required:
             if key not in d:
                 raise PlanError(f"{source}: missing field {key!r}")
         try:
-            task = loads_task(yaml.safe_dump(d["task"]), f"{source}: task")
-        except BimanualError as e:
-            raise PlanError(f"{source}: task: {e}") from None
-        X_WBase = {a: pose_from_json(d["X_WBase"].get(a), f"{source}: X_WBase.{a}") for a in ARMS}
-        gripper = d["gripper"]
-        if not isinstance(gripper, dict):
-            raise PlanError(f"{source}: gripper must be {{'w_min': [6], 'w_max': [6]}}")
+            task = task_from_data(d["task"], "task")
+        except TaskError as e:
+            raise PlanError(f"{source}: {e}") from None
+        bases = _object(d["X_WBase"], f"{source}: X_WBase", "{'left': POSE, 'right': POSE}")
+        X_WBase = {a: pose_from_json(bases.get(a), f"{source}: X_WBase.{a}") for a in ARMS}
+        gripper = _object(d["gripper"], f"{source}: gripper", "{'w_min': [6], 'w_max': [6]}")
         w_min = _vector(gripper.get("w_min"), 6, f"{source}: gripper.w_min")
         w_max = _vector(gripper.get("w_max"), 6, f"{source}: gripper.w_max")
         tau_max = _vector(d["tau_max"], 7, f"{source}: tau_max")
@@ -298,27 +329,77 @@ class Plan:
             segments=[
                 _segment_from_json(s, f"{source}: segment {i}") for i, s in enumerate(d["segments"])
             ],
-            planner=dict(d.get("planner") or {}),
-            stats=dict(d.get("stats") or {}),
-            scenario=dict(d.get("scenario") or {"file": None, "name": "Default"}),
+            planner=_planner_from_json(d.get("planner"), f"{source}: planner"),
+            stats=_stats_from_json(d.get("stats"), f"{source}: stats"),
+            scenario=_scenario_from_json(d.get("scenario"), f"{source}: scenario"),
         )
 
     @classmethod
     def loads(cls, text: str, source: str = "<plan>") -> Plan:
+        """The plan of the JSON ``text`` (at most
+        :data:`~bimanual.limits.MAX_PLAN_FILE_BYTES` characters).
+
+        Raises:
+            PlanError: not JSON, over the limit, or a field is wrong (:meth:`from_json`).
+        """
+        if len(text) > MAX_PLAN_FILE_BYTES:
+            raise PlanError(
+                f"{source}: {len(text):,} characters, more than the limit of "
+                f"{MAX_PLAN_FILE_BYTES:,} (bimanual.limits.MAX_PLAN_FILE_BYTES)"
+            )
         try:
             d = json.loads(text)
-        except json.JSONDecodeError as e:
+        except RecursionError:
+            raise PlanError(f"{source}: not valid JSON: nested too deeply") from None
+        except ValueError as e:  # JSONDecodeError, or an integer of too many digits
             raise PlanError(f"{source}: not valid JSON: {e}") from None
         return cls.from_json(d, source)
 
     @classmethod
     def load(cls, path: str | Path) -> Plan:
+        """Reads the plan file ``path`` (at most :data:`~bimanual.limits.MAX_PLAN_FILE_BYTES`).
+
+        Raises:
+            PlanError: the file is missing, unreadable, too large or not a plan.
+        """
+        from bimanual.io import read_text
+
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as e:
-            raise PlanError(f"{path}: cannot read: {e.strerror}") from None
-        return cls.loads(text, str(path))
+        return cls.loads(read_text(path, MAX_PLAN_FILE_BYTES, PlanError, "plan file"), str(path))
+
+
+def _planner_from_json(value, where: str) -> dict:
+    planner = dict(_object(value if value is not None else {}, where))
+    for key, types, what in (
+        ("name", str, "a string"),
+        ("online", bool, "true or false"),
+        ("seed", int, "an integer"),
+        ("params", dict, "an object"),
+    ):
+        v = planner.get(key)
+        if v is not None and (not isinstance(v, types) or (types is int and isinstance(v, bool))):
+            raise PlanError(f"{where}.{key}: must be {what}, got {_short(v)}")
+    return planner
+
+
+def _stats_from_json(value, where: str) -> dict:
+    stats = dict(_object(value if value is not None else {}, where))
+    for key in ("planning_time_s", "worst_utilisation"):
+        if stats.get(key) is not None:
+            _number(stats[key], f"{where}.{key}")
+    return stats
+
+
+def _scenario_from_json(value, where: str) -> dict:
+    if value is None:
+        return {"file": None, "name": "Default"}
+    scenario = dict(_object(value, where, "{'file': str | null, 'name': str}"))
+    if scenario.get("file") is not None and not isinstance(scenario["file"], str):
+        file = _short(scenario["file"])
+        raise PlanError(f"{where}.file: must be a file name or null, got {file}")
+    if not isinstance(scenario.get("name", "Default"), str):
+        raise PlanError(f"{where}.name: must be a scenario name, got {_short(scenario['name'])}")
+    return scenario
 
 
 def _plain(value):
@@ -368,10 +449,21 @@ def _path_from_json(d, where: str) -> dict[str, np.ndarray] | None:
         return None
     if not isinstance(d, dict) or set(d) != set(PATH_KEYS):
         raise PlanError(f"{where}: field 'path' must be null or {{'t', 'q_left', 'q_right'}}")
+
+    def numbers(v) -> bool:
+        return isinstance(v, list) and all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in v
+        )
+
+    if not (
+        numbers(d["t"])
+        and all(isinstance(d[k], list) and all(map(numbers, d[k])) for k in PATH_KEYS[1:])
+    ):
+        raise PlanError(f"{where}.path: expected lists of numbers")
     try:
         t = np.asarray(d["t"], dtype=float)
         q = {k: np.asarray(d[k], dtype=float) for k in ("q_left", "q_right")}
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise PlanError(f"{where}.path: expected numbers") from None
     if t.ndim != 1 or t.shape[0] < 2:
         raise PlanError(f"{where}.path.t: expected a list of at least 2 times")
@@ -398,26 +490,31 @@ def _config_fields(d, where: str) -> dict:
         if not isinstance(g, dict) or not isinstance(g.get("grasp"), str) or "X_BG" not in g:
             raise PlanError(f"{where}.{a}: must be null or {{'grasp': id, 'X_BG': pose}}")
         grasp[a] = ArmGrasp(g["grasp"], pose_from_json(g["X_BG"], f"{where}.{a}.X_BG"))
+    certificates = d.get("stability")
+    if certificates is None:
+        certificates = []
+    if not isinstance(certificates, list):
+        raise PlanError(f"{where}.stability: must be a list of certificates")
     stability = []
-    for k, cert in enumerate(d.get("stability") or []):
+    for k, cert in enumerate(certificates):
         w = f"{where}.stability[{k}]"
         if not isinstance(cert, dict) or "u" not in cert:
             raise PlanError(f"{w}: must be an object with 'operation', 'u', 'w_G', 'tau'")
-        try:
-            u = float(cert["u"])
-        except (TypeError, ValueError):
-            raise PlanError(f"{w}.u: not a number: {cert['u']!r}") from None
-        w_G = {
-            a: None if (cert.get("w_G") or {}).get(a) is None
-            else _vector(cert["w_G"][a], 6, f"{w}.w_G.{a}")
-            for a in ARMS
-        }  # fmt: skip
-        tau = {
-            a: None if (cert.get("tau") or {}).get(a) is None
-            else _vector(cert["tau"][a], 7, f"{w}.tau.{a}")
-            for a in ARMS
-        }  # fmt: skip
-        stability.append(Certificate(cert.get("operation"), u, w_G, tau))
+        u = _number(cert["u"], f"{w}.u")
+        operation = cert.get("operation")
+        if operation is not None and not isinstance(operation, str):
+            raise PlanError(f"{w}.operation: must be an operation id or null")
+        arrays = {}
+        for name, n in (("w_G", 6), ("tau", 7)):
+            per_arm = cert.get(name)
+            if per_arm is None:
+                per_arm = {}
+            _object(per_arm, f"{w}.{name}", "{'left': [...] | null, 'right': [...] | null}")
+            arrays[name] = {
+                a: None if per_arm.get(a) is None else _vector(per_arm[a], n, f"{w}.{name}.{a}")
+                for a in ARMS
+            }
+        stability.append(Certificate(operation, u, arrays["w_G"], arrays["tau"]))
     return dict(
         X_WB=pose_from_json(d["X_WB"], f"{where}.X_WB"),
         grasp=grasp,
@@ -437,21 +534,21 @@ def _segment_from_json(d, where: str) -> Segment:
     fields = _config_fields(d, where)
     kind = d.get("kind")
     if kind not in SEGMENT_KINDS:
-        raise PlanError(f"{where}: field 'kind' must be one of {SEGMENT_KINDS}, got {kind!r}")
+        raise PlanError(f"{where}: field 'kind' must be one of {SEGMENT_KINDS}, got {_short(kind)}")
     ops = d.get("operations", [])
     if not isinstance(ops, list) or not all(isinstance(o, str) for o in ops):
         raise PlanError(f"{where}: field 'operations' must be a list of operation ids")
-    try:
-        duration = float(d.get("duration_s", 0.0))
-    except (TypeError, ValueError):
-        raise PlanError(f"{where}: field 'duration_s' is not a number") from None
+    duration = _number(d.get("duration_s", 0.0), f"{where}: field 'duration_s'")
     if not (np.isfinite(duration) and duration >= 0):
         raise PlanError(f"{where}: field 'duration_s' must be non-negative, got {duration}")
+    intermediate = d.get("intermediate", False)
+    if not isinstance(intermediate, bool):
+        raise PlanError(f"{where}: field 'intermediate' must be true or false")
     return Segment(
         **fields,
         kind=kind,
         operations=list(ops),
         duration_s=duration,
-        intermediate=bool(d.get("intermediate", False)),
+        intermediate=intermediate,
         path=_path_from_json(d.get("path"), where),
     )
