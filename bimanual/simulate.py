@@ -577,8 +577,9 @@ def PlanLogArrays(plan: Plan, timeline: PlanTimeline) -> dict[str, np.ndarray]:
         "task_operations": np.array(len(plan.task.operations)),
         "X_WBase_left": np.asarray(plan.X_WBase["left"], dtype=float),
         "X_WBase_right": np.asarray(plan.X_WBase["right"], dtype=float),
-        "w_min": np.asarray(plan.w_min, dtype=float),
-        "w_max": np.asarray(plan.w_max, dtype=float),
+        # The grasp-load check against the gripper's own box, not the plan's claim.
+        "w_min": GripperModel().wrench_box()[0],
+        "w_max": GripperModel().wrench_box()[1],
         "tau_max": np.asarray(plan.tau_max, dtype=float),
         "regrasps": np.array(plan.regrasps()),
         "intermediate_configurations": np.array(plan.intermediates()),

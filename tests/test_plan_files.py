@@ -1,16 +1,22 @@
 """Plan files as input: a malformed plan is a PlanError naming the field (exit 2 from the
-command line, never a traceback)."""
+command line, never a traceback), the plan checker compares the wrench box and the
+torque limits with the workcell's, and the simulation measures grasp loads against the
+gripper's own box."""
 
 import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from bimanual.core.grasps import GripperModel
 from bimanual.core.plan import Plan, PlanError
 from bimanual.core.tasks import BoardSpec, Operation, Task
+from bimanual.core.validate import validate_plan
 from bimanual.scenario import load_scenario
-from bimanual.simulate import hold_plan
+from bimanual.simulate import PlanLogArrays, hold_plan
+from bimanual.systems.grasp_planner import PlanTimeline
 
 DRILL = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0.0, 0.0, -1.0], 2.0)
 
@@ -110,3 +116,38 @@ def test_a_plan_carries_extra_scalar_fields_of_its_operations(scenario, tmp_path
     plan = hold_plan(scenario, task)
     again = Plan.load(plan.save(tmp_path / "plan.json"))
     assert again.task == task
+
+
+def test_an_inflated_wrench_box_is_a_problem(plan, scenario, tmp_path):
+    """A tenfold box certifies loads the gripper cannot hold: the checker compares the
+    plan's box with the scenario's gripper (tau_max with the Panda's already)."""
+    assert validate_plan(plan, scenario).ok
+    d = plan.to_json()
+    d["gripper"] = {k: [10 * x for x in v] for k, v in d["gripper"].items()}
+    inflated = Plan.from_json(d)
+    problems = validate_plan(inflated, scenario).problems
+    assert len(problems) == 1 and "exceeds the scenario's gripper (up to 10 times)" in problems[0]
+    smaller = Plan.from_json(_set(plan.to_json(), ("gripper", "w_max", 0), 1.0))
+    assert not any("gripper box" in p for p in validate_plan(smaller, scenario).problems)
+    bad = tmp_path / "inflated.json"
+    bad.write_text(json.dumps(d))
+    proc = _cli("plan", "--check", str(bad))
+    assert proc.returncode == 1 and "gripper box exceeds" in proc.stdout
+    d = plan.to_json()
+    d["tau_max"] = [2 * x for x in d["tau_max"]]
+    assert any("exceeds the Panda's" in p for p in validate_plan(Plan.from_json(d)).problems)
+
+
+def test_the_simulation_measures_grasp_loads_against_the_gripper_box(plan):
+    d = plan.to_json()
+    d["gripper"] = {k: [10 * x for x in v] for k, v in d["gripper"].items()}
+    inflated = Plan.from_json(d)
+    log = PlanLogArrays(inflated, PlanTimeline(inflated))
+    lo, hi = GripperModel().wrench_box()
+    np.testing.assert_array_equal(log["w_min"], lo)
+    np.testing.assert_array_equal(log["w_max"], hi)
+
+
+def test_validate_plan_wants_a_plan():
+    with pytest.raises(PlanError, match="expected a Plan, got NoneType"):
+        validate_plan(None)

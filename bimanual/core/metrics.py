@@ -37,7 +37,8 @@ Metrics (the keys of :func:`compute_metrics`):
   ``max_torque_utilisation`` (limit 1): max |tau_j| / tau_max_j of the actuation over
   samples, arms and joints; ``max_grasp_load_utilisation`` (limit 1): the wrench each
   holding gripper applies to the board (:func:`grasp_wrenches`, from the joint-7
-  reaction) against the plan's wrench box, ``max_j max(w_j / w_max_j, w_j / w_min_j)``,
+  reaction) against the log's wrench box (the gripper's own, ``GripperModel().wrench_box()``,
+  not the plan's claim), ``max_j max(w_j / w_max_j, w_j / w_min_j)``,
   over the samples where the arm's weld is on.
   Both checks leave out the samples within ``weld_settle_s`` (the log's, else
   :data:`WELD_SETTLE_S`, 40 ms: four samples at 100 Hz) after either

@@ -8,8 +8,11 @@ is trusted except as the claim being checked.
 Checks
 ------
 Plan-level:
-    ``tau_max`` within the Panda's torque limits; the gripper box strictly around 0;
-    ``X_WBase`` equal (1e-6 m / rad) to the scenario's base welds. The board's size and
+    ``tau_max`` within the Panda's torque limits (:data:`bimanual.core.panda.TAU_MAX`);
+    the gripper box strictly around 0 and inside the box of the scenario's gripper (the
+    Franka Hand's :class:`~bimanual.core.grasps.GripperModel`, or the ``gripper`` given):
+    a plan may claim less than the gripper resists, never more; ``X_WBase`` equal
+    (1e-6 m / rad) to the scenario's base welds. The board's size and
     mass are the task's (``plan.task.board``); the collision model takes that size.
 Operations:
     every task operation is done exactly once, in the task's order, by ``operate``
@@ -76,9 +79,9 @@ import numpy as np
 from bimanual.core import kinematics
 from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.dynamics import gravity_torques
-from bimanual.core.grasps import EDGES, FLIPS, GripperModel, edge_grasp
+from bimanual.core.grasps import EDGES, FLIPS, WRENCH_COMPONENTS, GripperModel, edge_grasp
 from bimanual.core.panda import A_MAX, FINGER_TRAVEL, NUM_JOINTS, Q_MAX, Q_MIN, TAU_MAX, V_MAX
-from bimanual.core.plan import ARMS, Configuration, Plan, Segment
+from bimanual.core.plan import ARMS, Configuration, Plan, PlanError, Segment
 from bimanual.core.stability import check_stability_batch
 from bimanual.core.statics import GRAVITY, skew
 from bimanual.errors import BimanualError
@@ -292,10 +295,17 @@ def _lp_optimum(X_WB, X_BG, q, X_WBase, mass, w_h_B, w_min, w_max, tau_max, open
 
 
 class _Checker:
-    def __init__(self, plan: Plan, model: WorkcellCollisionModel, tol: ValidationTolerances):
+    def __init__(
+        self,
+        plan: Plan,
+        model: WorkcellCollisionModel,
+        tol: ValidationTolerances,
+        gripper: GripperModel,
+    ):
         self.plan = plan
         self.model = model
         self.tol = tol
+        self.gripper = gripper
         self.problems: list[str] = []
         self.checked = {
             "configurations": 0,
@@ -345,8 +355,23 @@ class _Checker:
             self.problem(
                 "plan", f"tau_max {tau_max.tolist()} exceeds the Panda's {TAU_MAX.tolist()}"
             )
-        if not (np.all(np.asarray(p.w_min) < 0) and np.all(np.asarray(p.w_max) > 0)):
+        w_min, w_max = np.asarray(p.w_min, float), np.asarray(p.w_max, float)
+        if not (np.all(w_min < 0) and np.all(w_max > 0)):
             self.problem("plan", "the gripper box must satisfy w_min < 0 < w_max")
+        lo, hi = self.gripper.wrench_box()
+        over = (w_max > hi * (1 + tol.limit_tol)) | (w_min < lo * (1 + tol.limit_tol))
+        if over.any():
+            parts = [
+                f"{WRENCH_COMPONENTS[j]} [{w_min[j]:.4g}, {w_max[j]:.4g}] against "
+                f"[{lo[j]:.4g}, {hi[j]:.4g}] {'N m' if j < 3 else 'N'}"
+                for j in np.flatnonzero(over)
+            ]
+            factor = float(np.max(np.maximum(w_max / hi, w_min / lo)))
+            self.problem(
+                "plan",
+                f"the gripper box exceeds the scenario's gripper (up to {factor:.3g} times): "
+                + "; ".join(parts),
+            )
         for arm in ARMS:
             dp, dR = _pose_error(np.asarray(p.X_WBase[arm]), self.model.X_WBase[arm])
             if dp > tol.base_tol or dR > tol.base_tol:
@@ -866,6 +891,7 @@ def validate_plan(
     *,
     tolerances: ValidationTolerances | None = None,
     collision_model: WorkcellCollisionModel | None = None,
+    gripper: GripperModel | None = None,
 ) -> ValidationReport:
     """Checks a plan against its task, the workcell and the physics (module docstring).
 
@@ -876,6 +902,9 @@ def validate_plan(
         tolerances: default :class:`ValidationTolerances`.
         collision_model: a prebuilt model of the scenario's workcell (its board size must
             be the task's); saves loading the scenario.
+        gripper: the workcell's gripper, whose wrench box the plan's may not exceed
+            (default: the Franka Hand's ``GripperModel()``, the gripper of every
+            scenario: scenarios do not configure it; the planners use the same).
 
     Returns:
         The :class:`ValidationReport` (problems in plan order); ``report.raise_if_failed()`` raises
@@ -883,10 +912,13 @@ def validate_plan(
 
     Raises:
         bimanual.errors.ScenarioError: the scenario cannot be loaded.
+        PlanError: ``plan`` is not a :class:`~bimanual.core.plan.Plan`.
     """
+    if not isinstance(plan, Plan):
+        raise PlanError(f"validate_plan: expected a Plan, got {type(plan).__name__}")
     tol = ValidationTolerances() if tolerances is None else tolerances
     model = _collision_model(plan, scenario) if collision_model is None else collision_model
-    ch = _Checker(plan, model, tol)
+    ch = _Checker(plan, model, tol, GripperModel() if gripper is None else gripper)
     ch.check_plan()
     ch.check_operations()
     ch.check_kinds()
