@@ -22,10 +22,11 @@ Inputs
 than that, so ``/dev/zero`` or a growing file cannot exhaust the memory).
 :func:`load_yaml` parses YAML with libyaml's C parser where PyYAML has it (the pure
 Python one otherwise) and checks the parsed node graph before building any Python
-object: at most ``max_nodes`` nodes with every alias expanded (an alias counts as a copy
-of what it names, so a "billion laughs" file of nested aliases is refused from its
-structure, whatever its size), nesting at most ``max_depth`` deep, no alias inside the
-node it names (a recursive structure).
+object: at most ``max_nodes`` nodes and ``max_chars`` characters of scalars with every
+alias expanded (an alias counts as a copy of what it names, so a "billion laughs" file
+of nested aliases is refused from its structure, whatever its size, and what is read
+can be written back within the same limits), nesting at most ``max_depth`` deep, no
+alias inside the node it names (a recursive structure).
 """
 
 from __future__ import annotations
@@ -363,6 +364,7 @@ def load_yaml(
     error: type[BimanualError],
     max_nodes: int,
     max_depth: int,
+    max_chars: int,
 ):
     """Parses one YAML document with ``loader`` (a SafeLoader subclass), checking its node
     graph before any object is built (module docstring).
@@ -383,7 +385,7 @@ def load_yaml(
             raise error(f"{source}: not valid YAML: nested too deeply") from None
         if node is None:
             return None
-        _check_node_graph(node, source, error, max_nodes, max_depth)
+        _check_node_graph(node, source, error, max_nodes, max_depth, max_chars)
         try:
             return parser.construct_document(node)
         except yaml.YAMLError as e:
@@ -399,10 +401,13 @@ def _one_line(e: Exception) -> str:
     return " ".join(str(e).split())
 
 
-def _check_node_graph(root, source: str, error, max_nodes: int, max_depth: int) -> None:
-    """Size with aliases expanded and depth of a composed YAML node graph, in one
-    iterative pass (each node once, however often it is aliased)."""
+def _check_node_graph(
+    root, source: str, error, max_nodes: int, max_depth: int, max_chars: int
+) -> None:
+    """Size (nodes and scalar characters) with aliases expanded and depth of a composed
+    YAML node graph, in one iterative pass (each node once, however often aliased)."""
     size: dict[int, int] = {}
+    chars: dict[int, int] = {}
     depth: dict[int, int] = {}
     active: set[int] = set()
 
@@ -421,20 +426,27 @@ def _check_node_graph(root, source: str, error, max_nodes: int, max_depth: int) 
         if leaving:
             active.discard(key)
             n = 1 + sum(size[id(c)] for c in kids)
+            m = sum(chars[id(c)] for c in kids)
             d = 1 + max((depth[id(c)] for c in kids), default=0)
-            if n > max_nodes:
+            if n > max_nodes or m > max_chars:
+                what = (
+                    f"{max_nodes:,} YAML values" if n > max_nodes else f"{max_chars:,} characters"
+                )
                 raise error(
-                    f"{source}: more than {max_nodes:,} YAML values with every alias "
-                    "expanded (anchors and aliases that multiply the document are refused)"
+                    f"{source}: more than {what} with every alias expanded (anchors and "
+                    "aliases that multiply the document are refused)"
                 )
             if d > max_depth:
                 raise error(f"{source}: YAML nested more than {max_depth} levels deep")
-            size[key], depth[key] = n, d
+            size[key], chars[key], depth[key] = n, m, d
             continue
         if key in size:
             continue
         if not kids:
-            size[key], depth[key] = 1, 0
+            value = node.value if isinstance(node, yaml.ScalarNode) else ""
+            size[key], chars[key], depth[key] = 1, len(value), 0
+            if len(value) > max_chars:
+                raise error(f"{source}: a YAML value of more than {max_chars:,} characters")
             continue
         active.add(key)
         stack.append((node, True))

@@ -20,10 +20,11 @@ megabytes)."""
 MAX_SCENARIO_FILE_BYTES = 1 << 20
 """Size of a scenario file (1 MiB)."""
 
-MAX_YAML_NODES = 100_000
+MAX_YAML_NODES = 50_000
 """Values (scalars, lists, mappings) of a YAML file, or of the task in a plan file, with
 every alias expanded: a YAML "billion laughs" file of nested aliases is refused from its
-structure, before it is expanded."""
+structure, before it is expanded (a 200-operation task has about 5,000). The scalars'
+characters, aliases expanded, may not exceed the file's size limit either."""
 
 MAX_NESTING = 32
 """Nesting depth of lists and mappings in a task's or scenario's YAML (the task format

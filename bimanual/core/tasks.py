@@ -514,6 +514,7 @@ def loads_task(text: str, source: str = "<string>") -> Task:
         error=TaskError,
         max_nodes=MAX_YAML_NODES,
         max_depth=MAX_NESTING,
+        max_chars=MAX_TASK_FILE_BYTES,
     )
     return task_from_data(raw, source)
 
