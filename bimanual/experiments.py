@@ -23,8 +23,8 @@ Folder layout (``out_dir``)::
     table.md                        mean +- std per planner after the paper's Table I
     sigma_min.png, path_lengths.png, execution_time.png, planning.png
 
-The result files are written by this process, each atomically
-(:func:`bimanual.io.atomic_write`), the run's JSON last, as runs finish: an interrupted
+The result files are written by this process as runs finish, each run's together
+(:func:`bimanual.io.write_files`: all or none), its JSON last: an interrupted
 comparison keeps what it finished, and running it again (same folder, same set-up) skips
 every run whose JSON exists (failed ones too, unless ``retry_failed``). A folder that
 holds runs of another set-up (kind, seeds, task parameters, planner options, simulated or
@@ -88,7 +88,14 @@ from typing import Any
 import numpy as np
 
 from .errors import BimanualError
-from .io import atomic_write, atomic_write_text
+from .io import (
+    atomic_write,
+    atomic_write_text,
+    check_output_folder,
+    npz_writer,
+    text_writer,
+    write_files,
+)
 
 RUN_FORMAT = "bimanual-run"
 RUN_VERSION = 1
@@ -519,14 +526,6 @@ def _write_json(path: Path, data) -> Path:
     return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n")
 
 
-def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **{k: np.asarray(v) for k, v in arrays.items()})
-
-    return atomic_write(path, write)
-
-
 def load_record(path: str | Path) -> dict | None:
     """A run record, or None when the file is missing or not a run record."""
     try:
@@ -548,13 +547,17 @@ def load_trace(out_dir: str | Path, planner: str, instance: int) -> dict[str, np
 
 
 def _save_output(out_dir: Path, spec: RunSpec, out: RunOutput) -> None:
+    """A run's files, all or none (:func:`bimanual.io.write_files`), its JSON last."""
+    files = []
     if out.trace is not None:
-        _write_npz(run_path(out_dir, spec.planner, spec.instance, ".npz"), out.trace)
+        path = run_path(out_dir, spec.planner, spec.instance, ".npz")
+        files.append((path, npz_writer(out.trace)))
     if out.plan_json is not None:
-        atomic_write_text(
-            run_path(out_dir, spec.planner, spec.instance, ".plan.json"), out.plan_json
-        )
-    _write_json(run_path(out_dir, spec.planner, spec.instance), out.record)
+        path = run_path(out_dir, spec.planner, spec.instance, ".plan.json")
+        files.append((path, text_writer(out.plan_json)))
+    record = json.dumps(jsonable(out.record), indent=1) + "\n"
+    files.append((run_path(out_dir, spec.planner, spec.instance), text_writer(record)))
+    write_files(files)
 
 
 # The comparison -----------------------------------------------------------------------------
@@ -813,7 +816,7 @@ def run_comparison(
         raise ExperimentError(f"planner_kwargs for planners not compared: {sorted(unknown)}")
     generate_task(kind, seed, **dict(task_kwargs or {}))  # bad parameters fail here
     load_scenario(scenario_file, scenario_name)
-    out_dir = Path(out_dir)
+    out_dir = check_output_folder(out_dir, "experiment folder")
     specs = make_specs(
         kind, instances, seed, resolved, simulate=simulate, task_kwargs=task_kwargs,
         planner_kwargs=planner_kwargs, scenario_file=scenario_file, scenario_name=scenario_name,

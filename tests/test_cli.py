@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import pytest
 from meshcat_html import meshcat_paths
 
 from bimanual.cli import main
@@ -50,3 +51,39 @@ def test_demo_rejects_a_non_positive_duration(tmp_path):
     assert proc.returncode == 2
     assert "must be a positive number" in proc.stderr
     assert not out.exists()
+
+
+# Bad outputs and interrupts ------------------------------------------------------------------
+
+
+def _task(tmp_path):
+    from bimanual.core.tasks import generate_task, save_task
+
+    return save_task(generate_task("drilling", 0, n_holes=1), tmp_path / "task.yaml")
+
+
+def test_plan_outputs_are_checked_before_planning(tmp_path, unwritable, capsys):
+    """An output that is a folder, the task itself or in a folder that cannot be written
+    is refused at once (before: after planning, with a traceback; ``-o`` the task
+    replaced the task by the plan)."""
+    task = _task(tmp_path)
+    text = task.read_text()
+    for out, message in (
+        (tmp_path, "is a folder"),
+        (task, "is also an input"),
+        (unwritable / "plan.json", "cannot write"),
+    ):
+        argv = ["plan", str(task), "--no-motion-check", "-o", str(out)]
+        assert main(argv) == 2, out
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert task.read_text() == text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["task.yaml"]
+
+
+def test_help_documents_the_exit_codes(capsys):
+    for argv in (["--help"], ["plan", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        out = capsys.readouterr().out
+        assert "exit codes:" in out and "problems" in out and "bad input" in out

@@ -384,3 +384,15 @@ def test_every_registered_planner_gives_a_record(tmp_path):
     table = (tmp_path / "table.md").read_text()
     for p in planners:
         assert f"| {p} |" in table
+
+
+def test_an_output_that_is_a_file_is_refused_before_planning(registered, tmp_path, capsys):
+    """Before: the runs were planned (237 s), then writing them failed."""
+    out = tmp_path / "results"
+    out.write_text("a file")
+    argv = ["compare", "--kind", "drilling", "--instances", "1", "--planners", "hold",
+            "--workers", "0", "--no-progress", "-o", str(out)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "exists and is not a folder" in err and err.count("\n") == 1
+    assert out.read_text() == "a file" and list(tmp_path.iterdir()) == [out]

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 from pathlib import Path
 
@@ -24,27 +23,6 @@ from bimanual.io import (
     text_writer,
     write_files,
 )
-
-
-@pytest.fixture()
-def unwritable(tmp_path):
-    """A folder where no file can be created: read-only rights, or (as root, who ignores
-    them) /sys, which refuses new files to everyone."""
-    if os.geteuid() != 0:
-        folder = tmp_path / "ro"
-        folder.mkdir()
-        folder.chmod(0o555)
-        yield folder
-        folder.chmod(0o755)
-        return
-    try:
-        fd, name = tempfile.mkstemp(dir="/sys")
-    except OSError:
-        yield Path("/sys")
-        return
-    os.close(fd)
-    os.unlink(name)
-    pytest.skip("no folder here refuses new files to root")
 
 
 def test_outputs_are_checked_before_the_work(tmp_path, unwritable):

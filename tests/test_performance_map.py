@@ -447,3 +447,14 @@ def test_cli_bad_input_exits_2(tmp_path, monkeypatch, capsys):
     assert main(["map", "show", str(bad), "--html", str(html)]) == 2
     assert "not an .npz archive" in capsys.readouterr().err
     assert not html.exists()
+
+
+def test_an_unwritable_cache_keeps_the_map_with_a_warning(tiny, unwritable, capsys):
+    """Before: the map was built, then saving it into a read-only cache crashed."""
+    with pytest.warns(PM.MapCacheWarning, match="performance map not cached"):
+        built = PM.load_or_build_map(TINY, cache_dir=unwritable / "bimanual", workers=1)
+    assert built.equals(tiny)
+    out = unwritable / "map.npz"
+    assert main(["map", "build", "--resolution", "0.3", "-o", str(out)]) == 2  # before the build
+    err = capsys.readouterr().err
+    assert "cannot write" in err and err.count("\n") == 1

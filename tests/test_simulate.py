@@ -245,6 +245,39 @@ def test_simulate_command_rejects_bad_input(short_files, scenario):
     assert not out.exists()
 
 
+def test_simulate_outputs_are_checked_before_the_work(short_files, unwritable, capsys):
+    """Before: ``-o`` in a read-only folder failed with a traceback after the simulation,
+    the ``--log`` file already written."""
+    task_path, plan_path, tmp = short_files
+    log = tmp / "run.npz"
+    base = ["simulate", str(task_path), "--plan", str(plan_path), "--no-progress"]
+    for extra, message in (
+        (["-o", str(unwritable / "m.json"), "--log", str(log)], "cannot write"),
+        (["-o", str(tmp / "m.json"), "--log", str(tmp / "m.json")], "given both as -o and"),
+        (["-o", str(task_path)], "is also an input"),
+        (["-o", str(tmp)], "is a folder"),
+    ):
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert sorted(p.name for p in tmp.iterdir()) == ["plan.json", "task.yaml"]
+
+
+def test_simulate_checks_a_given_plan_first(short_files, capsys):
+    """A plan that fails its check (a joint at 5 rad) is bad input: exit 2, nothing
+    simulated or written (before: simulated, exit 0)."""
+    task_path, plan_path, tmp = short_files
+    d = json.loads(plan_path.read_text())
+    d["initial"]["q_left"][0] = 5.0
+    bad = tmp / "bad.json"
+    bad.write_text(json.dumps(d))
+    out = tmp / "m.json"
+    assert main(["simulate", str(task_path), "--plan", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "the plan fails its check" in err and "joint 1 at 5.0000 rad" in err, err
+    assert err.count("\n") == 1 and not out.exists()
+
+
 def test_diagram_command_draws_the_systems(short_files, capsys):
     _, plan_path, tmp = short_files
     svg = tmp / "diagram.svg"

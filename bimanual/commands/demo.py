@@ -17,7 +17,9 @@ def run(args) -> int:
     from pydrake.geometry import StartMeshcat
 
     from ..hold import SimulateHold
+    from ..io import check_outputs
 
+    check_outputs({"--html": args.html}, inputs=[args.scenario_file])
     scenario = load_scenario_from_args(args)
     meshcat = StartMeshcat() if args.html is not None else None
     result = SimulateHold(

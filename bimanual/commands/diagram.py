@@ -73,6 +73,10 @@ def run(args) -> int:
         raise BimanualError("diagram: give --plan or TASK.yaml, not both")
     if args.depth < 0:
         raise BimanualError(f"diagram: --depth must be >= 0, got {args.depth}")
+    from ..io import check_outputs
+
+    svg = args.svg if shutil.which("dot") is not None else args.svg.with_suffix(".dot")
+    check_outputs({"--svg": svg}, inputs=[args.task, args.plan, args.scenario_file])
     scenario = load_scenario_from_args(args)
     if args.plan is not None or args.task is not None:
         from .simulate import load_or_plan

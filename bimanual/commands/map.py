@@ -99,9 +99,11 @@ def run_build(args) -> int:
     from tqdm import tqdm
 
     from ..core.performance_map import build_map, map_cache_path
+    from ..io import check_output
 
     params = _params(args)
     path = args.output if args.output is not None else map_cache_path(params)
+    check_output(path, what="map file")
     t0 = time.perf_counter()
     with tqdm(total=int(np.prod(params.grid_shape)), unit="pos", desc="map") as bar:
 
@@ -241,6 +243,9 @@ def AddPandaToMeshcat(meshcat, q=None):
 def run_show(args) -> int:
     from pydrake.geometry import StartMeshcat
 
+    from ..io import check_outputs
+
+    check_outputs({"--html": args.html}, inputs=[_map_path(args)])
     path, pmap = _load(args)
     meshcat = StartMeshcat()
     AddPandaToMeshcat(meshcat)

@@ -2,11 +2,25 @@
 
 bimanual plan TASK.yaml [--planner ours] [--online] [--seed N] -o plan.json
 bimanual plan --check plan.json
+
+Exit codes: 0 planned (or, with ``--check``, the plan passes its check); 1 (``--check``)
+the plan was read and has problems, listed on stdout; 2 bad input (an unreadable or
+malformed task or plan file, an input over a limit, an output that cannot be written, no
+plan for the task), with nothing written.
 """
 
+import argparse
 from pathlib import Path
 
+from ..errors import EXIT_OK, EXIT_PROBLEMS
 from . import add_scenario_args, load_scenario_from_args
+
+EXIT_CODES = """exit codes:
+  0  planned; with --check: the plan passes every check
+  1  --check only: the plan was read and has problems (listed on stdout)
+  2  bad input: an unreadable, malformed or too large task or plan file, an output that
+     cannot be written, or no plan exists for the task; nothing is written
+"""
 
 
 def add_parser(subparsers) -> None:
@@ -15,7 +29,11 @@ def add_parser(subparsers) -> None:
         help="plan a task (stable configurations, regrasps, intermediates) or check a plan",
         description="Plans TASK.yaml and writes the plan as JSON (atomically), printing a "
         "summary; or, with --check, re-checks a plan file independently of the planner "
-        "(operations covered in order, FK, joint limits, collisions, stability).",
+        "(operations covered in order, FK, joint limits, collisions, stability; the "
+        "plan's wrench box and torque limits against the scenario's gripper and the "
+        "Panda's).",
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", nargs="?", type=Path, help="task YAML (bimanual task generate)")
     p.add_argument("-o", "--output", type=Path, help="plan JSON to write")
@@ -51,6 +69,7 @@ def run(args) -> int:
     from ..core.plan import Plan
     from ..core.tasks import load_task
     from ..errors import BimanualError
+    from ..io import check_outputs
 
     if args.check is not None:
         if args.task is not None or args.output is not None:
@@ -61,15 +80,16 @@ def run(args) -> int:
         report = validate_plan(plan, load_scenario_from_args(args))
         if report.ok:
             print(f"{args.check}: ok ({len(plan.segments)} segments checked)")
-            return 0
+            return EXIT_OK
         print(f"{args.check}: {len(report.problems)} problem(s)")
         for problem in report.problems:
             print(f"  - {problem}")
-        return 1
+        return EXIT_PROBLEMS
     if args.task is None or args.output is None:
         raise BimanualError("plan: give TASK.yaml and -o plan.json (or --check PLAN)")
     from ..planners import get_planner, planner_call_kwargs
 
+    check_outputs({"-o": args.output}, inputs=[args.task, args.scenario_file])
     planner = get_planner(args.planner)
     kwargs = planner_call_kwargs(args.planner, not args.no_motion_check)
     task = load_task(args.task)

@@ -10,8 +10,12 @@ the simulated paths cannot do as the plan wants, also printed) added. ``--log``
 writes the simulation's log (``.npz``, from which ``bimanual.core.metrics.compute_metrics``
 recomputes every metric), ``--html`` a self-contained replay; ``--meshcat`` without
 ``--html`` serves the replay until Ctrl-C. A simulation whose checks fail still exits 0
-(its metrics say ``success: false`` and why); bad input exits 2 before anything is
-written.
+(its metrics say ``success: false`` and why). Bad input exits 2 before the work, with
+nothing written: an unreadable task or plan, a plan for another task or one that fails
+its check (:func:`bimanual.core.validate.validate_plan`, as ``bimanual plan --check``),
+an output that is a folder, an input, or in a folder that cannot be written. The output
+files (metrics, ``--log``, ``--html``, ``--plan-out``) are written together at the end,
+all or none (:func:`bimanual.io.write_files`).
 """
 
 from __future__ import annotations
@@ -73,21 +77,31 @@ def metrics_table(metrics: dict) -> str:
 
 
 def load_or_plan(args, task, scenario):
-    """The plan of ``--plan`` (checked against the task) or a new one from the planner."""
+    """The plan of ``--plan`` (for the task and passing the plan checker) or a new one
+    from the planner."""
     from ..core.plan import Plan, PlanError
 
     if args.plan is not None:
+        from ..core.validate import validate_plan
+
         plan = Plan.load(args.plan)
         if plan.task != task:
             raise PlanError(f"{args.plan}: the plan is for another task than {args.task}")
+        report = validate_plan(plan, scenario)
+        if not report.ok:
+            raise PlanError(
+                f"{args.plan}: the plan fails its check ({len(report.problems)} problem(s), "
+                f"the first: {report.problems[0]}); see bimanual plan --check {args.plan}"
+            )
         return plan
     try:
         from ..planners import get_planner, planner_call_kwargs
     except ImportError as e:  # the planners package cannot be imported
         raise PlanError(f"no planner available ({e}); give a plan with --plan") from None
     planner = get_planner(args.planner)
+    motion_check = not getattr(args, "no_motion_check", False)
     plan = planner(task, scenario, seed=args.seed,
-                   **planner_call_kwargs(args.planner, not args.no_motion_check))  # fmt: skip
+                   **planner_call_kwargs(args.planner, motion_check))  # fmt: skip
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
         "name": args.scenario,
@@ -97,9 +111,15 @@ def load_or_plan(args, task, scenario):
 
 def run(args) -> int:
     from ..core.tasks import load_task
-    from ..io import atomic_write_text
+    from ..errors import BimanualError
+    from ..io import check_outputs, npz_writer, text_writer, write_files
     from ..simulate import SimulatePlan
 
+    if args.plan is not None and args.plan_out is not None:
+        raise BimanualError("simulate: --plan-out writes the plan made here; not with --plan")
+    outputs = {"-o": args.output, "--log": args.log, "--html": args.html}
+    outputs["--plan-out"] = args.plan_out
+    check_outputs(outputs, inputs=[args.task, args.plan, args.scenario_file])
     scenario = load_scenario_from_args(args)
     task = load_task(args.task)
     plan = load_or_plan(args, task, scenario)
@@ -107,22 +127,12 @@ def run(args) -> int:
         from .plan import summary
 
         print(summary(plan))
-        if args.plan_out is not None:
-            plan.save(args.plan_out)
-            print(f"wrote {args.plan_out}")
     meshcat = None
     if args.meshcat or args.html is not None:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-    result = SimulatePlan(
-        plan,
-        scenario,
-        meshcat=meshcat,
-        html=args.html,
-        log_path=args.log,
-        progress=not args.no_progress,
-    )
+    result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress)
     m = result.metrics
     print(
         f"{args.task}: planner {plan.planner.get('name')}, {len(plan.segments)} segments, "
@@ -139,8 +149,14 @@ def run(args) -> int:
     out["task"] = str(args.task)
     out["plan"] = None if args.plan is None else str(args.plan)
     out["warnings"] = list(result.warnings)
-    atomic_write_text(args.output, json.dumps(out, indent=1) + "\n")
-    written = [args.output] + [p for p in (args.log, args.html) if p is not None]
+    files = [(args.output, text_writer(json.dumps(out, indent=1) + "\n"))]
+    if args.log is not None:
+        files.append((args.log, npz_writer(result.log)))
+    if args.html is not None:
+        files.append((args.html, text_writer(meshcat.StaticHtml())))
+    if args.plan_out is not None:
+        files.append((args.plan_out, text_writer(plan.dumps())))
+    written = write_files(files)
     print("wrote " + ", ".join(str(p) for p in written))
     if args.meshcat and args.html is None:
         from . import publish_or_serve

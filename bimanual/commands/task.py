@@ -30,6 +30,9 @@ def add_parser(subparsers) -> None:
 
 
 def run_generate(args) -> int:
+    from ..io import check_output
+
+    check_output(args.output)
     task = generate_task(args.kind, args.seed)
     path = save_task(task, args.output)
     print(

@@ -17,8 +17,10 @@ def run(args) -> int:
     from pydrake.systems.analysis import Simulator
 
     from ..hold import ArmConfigurationsForGrasps, DefaultHoldGrasps
+    from ..io import check_outputs
     from ..station import MakeBimanualStation
 
+    check_outputs({"--html": args.html}, inputs=[args.scenario_file])
     scenario = load_scenario_from_args(args)
     meshcat = StartMeshcat()
     station = MakeBimanualStation(scenario, meshcat=meshcat)
