@@ -78,6 +78,7 @@ import multiprocessing
 import platform
 import time
 import traceback
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -96,6 +97,7 @@ from .io import (
     text_writer,
     write_files,
 )
+from .workers import init_worker, spawning, terminate_workers
 
 RUN_FORMAT = "bimanual-run"
 RUN_VERSION = 1
@@ -538,12 +540,23 @@ def load_record(path: str | Path) -> dict | None:
 
 
 def load_trace(out_dir: str | Path, planner: str, instance: int) -> dict[str, np.ndarray] | None:
-    """A run's time series (:data:`TRACE_KEYS`), or None when it has none."""
+    """A run's time series (:data:`TRACE_KEYS`), or None when it has none or its file is
+    damaged (truncated, not an archive, arrays missing; a warning says so)."""
     path = run_path(out_dir, planner, instance, ".npz")
     if not path.exists():
         return None
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            trace = {k: data[k] for k in data.files}
+    except Exception as e:  # a damaged archive raises from zipfile, zlib or numpy
+        message = f"{path}: damaged time series left out ({type(e).__name__}: {e})"
+        warnings.warn(message, stacklevel=2)
+        return None
+    missing = [k for k in TRACE_KEYS if k not in trace]
+    if missing:
+        warnings.warn(f"{path}: time series without {missing} left out", stacklevel=2)
+        return None
+    return trace
 
 
 def _save_output(out_dir: Path, spec: RunSpec, out: RunOutput) -> None:
@@ -701,8 +714,11 @@ def _execute(specs, workers, scheduler, out_dir, bar, timeout_s) -> tuple[dict, 
         return done, []
     missing = []
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_one, spec): spec for spec in specs}
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=init_worker
+    ) as pool:
+        with spawning():  # the workers start with the first submissions
+            futures = {pool.submit(run_one, spec): spec for spec in specs}
         try:
             for future in as_completed(futures):
                 spec = futures[future]
@@ -712,7 +728,8 @@ def _execute(specs, workers, scheduler, out_dir, bar, timeout_s) -> tuple[dict, 
                     missing.append(spec)
                     continue
                 finish(spec, out)
-        except BaseException:
+        except BaseException:  # Ctrl-C, or a result that cannot be saved
+            terminate_workers(pool)  # first: shutdown forgets the processes
             pool.shutdown(wait=False, cancel_futures=True)
             raise
     return done, missing

@@ -87,3 +87,33 @@ def test_help_documents_the_exit_codes(capsys):
             main(argv)
         out = capsys.readouterr().out
         assert "exit codes:" in out and "problems" in out and "bad input" in out
+
+
+def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
+    """SIGINT to the whole process group, as a terminal sends it, during a map build with
+    two worker processes."""
+    import os
+    import signal
+
+    out = tmp_path / "map.npz"
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bimanual.cli", "map", "build", "--workers", "2", "-o", str(out)],
+        stderr=subprocess.PIPE, env=env, start_new_session=True,
+    )  # fmt: skip
+    try:
+        err = b""
+        while b"map:" not in err:  # the progress bar (no line ends): the build has started
+            chunk = os.read(proc.stderr.fileno(), 4096)
+            assert chunk, "the build ended before it was interrupted"
+            err += chunk
+        os.killpg(proc.pid, signal.SIGINT)
+        err = (err + proc.stderr.read()).decode()
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.stderr.close()
+    assert code == 130, err
+    assert "bimanual: interrupted" in err and "Traceback" not in err, err
+    assert not any(p.is_file() for p in tmp_path.rglob("*"))

@@ -64,8 +64,19 @@ def raising_planner(task, scenario=None, *, seed=0, online=False, params=None):
     raise RuntimeError(f"planner bug on seed {seed}")
 
 
+def spinning_planner(task, scenario=None, *, seed=0, online=False, params=None):
+    """A 'planner' that never ends: it says where it is (the file of
+    $BIMANUAL_TEST_MARKER), then keeps a core busy."""
+    import os
+
+    Path(os.environ["BIMANUAL_TEST_MARKER"]).write_text(str(os.getpid()))
+    while True:
+        pass
+
+
 HOLD = "test_compare:hold_planner"
 RAISING = "test_compare:raising_planner"
+SPINNING = "test_compare:spinning_planner"
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -396,3 +407,108 @@ def test_an_output_that_is_a_file_is_refused_before_planning(registered, tmp_pat
     err = capsys.readouterr().err
     assert "exists and is not a folder" in err and err.count("\n") == 1
     assert out.read_text() == "a file" and list(tmp_path.iterdir()) == [out]
+
+
+def test_a_damaged_time_series_is_left_out_of_the_plots(held, tmp_path):
+    import shutil
+
+    out, _ = held
+    copy = tmp_path / "held"
+    shutil.copytree(out, copy)
+    run_path(copy, "hold", 0, ".npz").write_bytes(b"PK\x03\x04 damaged")
+    (copy / "sigma_min.png").unlink()
+    with pytest.warns(UserWarning, match="damaged time series left out"):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setitem(PLANNERS, "hold", HOLD)
+            again = run_comparison(
+                "drilling", 2, 0, ["hold"], 0, copy, progress=False, task_kwargs=LIGHT_HOLE
+            )
+        assert load_trace(copy, "hold", 0) is None
+    assert again.skipped == 2
+    assert (copy / "table.md").exists() and not (copy / "sigma_min.png").exists()
+
+
+_SPIN = """
+import sys
+sys.path.insert(0, sys.argv[2])
+from bimanual.cli import main
+from bimanual.planners import PLANNERS
+PLANNERS["spin"] = "test_compare:spinning_planner"
+sys.exit(main(["compare", "--kind", "drilling", "--instances", "1", "--planners", "spin",
+               "--workers", "1", "--no-simulate", "--no-progress", "-o", sys.argv[1]]))
+"""
+
+
+def _start_spinning_comparison(tmp_path):
+    """A comparison (in its own session) whose one worker spins; returns it and the
+    worker's pid once the worker is in the planner."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    marker = tmp_path / "worker.pid"
+    env = {**os.environ, "BIMANUAL_TEST_MARKER": str(marker)}
+    tests = str(Path(__file__).parent)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SPIN, str(tmp_path / "out"), tests],
+        env=env, stderr=subprocess.PIPE, start_new_session=True,
+    )  # fmt: skip
+    for _ in range(1200):
+        if marker.exists() and marker.read_text():
+            return proc, int(marker.read_text())
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.1)
+    raise AssertionError("the worker did not start")
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    import time
+
+    psutil = pytest.importorskip("psutil")
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)
+
+
+def test_a_killed_comparison_leaves_no_worker_running(tmp_path):
+    """SIGKILL of the comparison: its pool worker ends too (before: it kept a core busy)."""
+    import os
+    import signal
+
+    proc, worker = _start_spinning_comparison(tmp_path)
+    try:
+        proc.kill()
+        proc.wait(timeout=60)
+        assert _gone(worker, within_s=30.0)  # generous: the worker looks twice a second
+    finally:
+        if not _gone(worker, within_s=0.0):
+            os.kill(worker, signal.SIGKILL)
+        proc.stderr.close()
+
+
+def test_ctrl_c_ends_a_comparison_and_its_workers(tmp_path):
+    import os
+    import signal
+
+    proc, worker = _start_spinning_comparison(tmp_path)
+    try:
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal does: to every process
+        assert proc.wait(timeout=60) == 130
+        err = proc.stderr.read().decode()
+        assert "bimanual: interrupted" in err and "Traceback" not in err, err
+        assert _gone(worker, within_s=30.0)
+        assert not any(p.is_file() for p in (tmp_path / "out").rglob("*"))
+    finally:
+        if not _gone(worker, within_s=0.0):
+            os.kill(worker, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+        proc.stderr.close()

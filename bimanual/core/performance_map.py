@@ -424,7 +424,10 @@ _WORKER_SETUP: _Setup | None = None
 
 
 def _init_worker(params_json: str) -> None:
+    from bimanual.workers import init_worker
+
     global _WORKER_SETUP
+    init_worker()  # Ctrl-C is the parent's; the worker ends with its parent
     _WORKER_SETUP = _setup(MapParams.from_json(params_json))
 
 
@@ -491,10 +494,14 @@ def build_map(
         for i, idx in enumerate(chunks):
             store(i, _evaluate_positions(setup, idx))
     else:
+        from bimanual.workers import spawning
+
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(
-            min(workers, len(chunks)), initializer=_init_worker, initargs=(params.to_json(),)
-        ) as pool:
+        with spawning():  # the workers start here
+            pool = ctx.Pool(
+                min(workers, len(chunks)), initializer=_init_worker, initargs=(params.to_json(),)
+            )
+        with pool:
             for chunk_id, result in pool.imap_unordered(_worker_task, enumerate(chunks)):
                 store(chunk_id, result)
     return PerformanceMap.from_medians(params, m, eta, l, reachable, model=model_hash())
