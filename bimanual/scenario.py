@@ -8,7 +8,10 @@ with Drake's ``yaml_load_typed``, so Drake's own config types (``MultibodyPlantC
 Every field of the project's own dataclasses (:class:`Scenario`, :class:`BoardParams`,
 :class:`ControllerGains`) must be spelt out in the file: a missing or unknown field is a
 :class:`~bimanual.errors.ScenarioError` naming the field and the file. Fields of Drake's
-config types that a file leaves out keep Drake's defaults.
+config types that a file leaves out keep Drake's defaults. Every model and directive
+file the directives name (nested directive files too) must exist. A scenario file may
+hold at most :data:`~bimanual.limits.MAX_SCENARIO_FILE_BYTES` and, with its aliases
+expanded, :data:`~bimanual.limits.MAX_YAML_NODES` values (:func:`bimanual.io.load_yaml`).
 """
 
 import dataclasses
@@ -25,7 +28,9 @@ from pydrake.multibody.parsing import ModelDirective
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from .errors import ScenarioError
-from .models import model_path
+from .io import SafeLoader, load_yaml, read_text
+from .limits import MAX_NESTING, MAX_SCENARIO_FILE_BYTES, MAX_YAML_NODES
+from .models import ConfigureParser, model_path
 
 DEFAULT_SCENARIO_FILE = "workcell.scenarios.yaml"
 
@@ -111,7 +116,7 @@ class Scenario:
             fail("field 'plant_config.time_step' must be positive (a discrete plant)")
 
 
-class _AnyTagLoader(yaml.SafeLoader):
+class _AnyTagLoader(SafeLoader):
     """A SafeLoader that reads Drake's YAML tags (``!Rpy``, ``!UniformVector``, ...) as
     plain mappings, for the field-presence check only."""
 
@@ -160,10 +165,16 @@ def scenario_names(filename: str | Path) -> list[str]:
 def _read_raw(filename: Path) -> dict:
     if not filename.is_file():
         raise ScenarioError(f"{filename}: no such scenario file")
-    try:
-        raw = yaml.load(filename.read_text(), Loader=_AnyTagLoader)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{filename}: not valid YAML: {e}") from None
+    text = read_text(filename, MAX_SCENARIO_FILE_BYTES, ScenarioError, "scenario file")
+    raw = load_yaml(
+        text,
+        _AnyTagLoader,
+        source=str(filename),
+        error=ScenarioError,
+        max_nodes=MAX_YAML_NODES,
+        max_depth=MAX_NESTING,
+        max_chars=MAX_SCENARIO_FILE_BYTES,
+    )
     if not isinstance(raw, dict) or not raw:
         raise ScenarioError(f"{filename}: expected a mapping of scenario names to scenarios")
     return raw
@@ -194,4 +205,31 @@ def load_scenario(filename: str | Path | None = None, scenario_name: str = "Defa
     except (RuntimeError, TypeError, ValueError, KeyError) as e:
         raise ScenarioError(f"{path} [{scenario_name}]: {e}") from None
     scenario.validate(f"{path} [{scenario_name}]")
+    _check_directive_files(scenario.directives, f"{path} [{scenario_name}]")
     return scenario
+
+
+def _check_directive_files(directives, where: str, _seen: frozenset = frozenset()) -> None:
+    """Every file of ``add_model`` and ``add_directives`` exists, resolved as the station
+    resolves it (``package://bimanual/...``), nested directive files included."""
+    from pydrake.multibody.parsing import LoadModelDirectives, Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    package_map = ConfigureParser(Parser(MultibodyPlant(0.0))).package_map()
+    for i, directive in enumerate(directives):
+        for kind in ("add_model", "add_directives"):
+            item = getattr(directive, kind)
+            if item is None:
+                continue
+            try:
+                file = package_map.ResolveUrl(item.file)
+            except RuntimeError as e:
+                message = " ".join(str(e).split()).removeprefix("error: ")
+                raise ScenarioError(f"{where}: directive #{i} ({kind}): {message}") from None
+            if kind == "add_directives" and file not in _seen:
+                try:
+                    nested = LoadModelDirectives(file).directives
+                except RuntimeError as e:
+                    message = " ".join(str(e).split())
+                    raise ScenarioError(f"{where}: {item.file}: {message}") from None
+                _check_directive_files(nested, f"{where}: {item.file}", _seen | {file})

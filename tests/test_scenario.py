@@ -84,3 +84,34 @@ def test_cli_bad_scenario_exits_2(tmp_path):
     assert proc.returncode == 2
     assert "board.mas_kg" in proc.stderr
     assert not out.exists()
+
+
+def test_a_missing_model_or_directive_file_is_named(tmp_path, capsys):
+    """Before: the scenario loaded, and building the station raised Drake's error."""
+    from bimanual.cli import main
+
+    missing = "package://bimanual/no_such.dmd.yaml"
+    path = _write(tmp_path, _shipped_with("package://bimanual/workcell.dmd.yaml", missing))
+    with pytest.raises(ScenarioError, match=r"directive #0 \(add_directives\).*no_such\.dmd\.yaml"):
+        load_scenario(path)
+    # A model file missing in a nested directive file.
+    nested = tmp_path / "cell.dmd.yaml"
+    nested.write_text(
+        model_path("workcell.dmd.yaml").read_text().replace("table.sdf", "no_table.sdf")
+    )
+    path = _write(tmp_path, _shipped_with("package://bimanual/workcell.dmd.yaml",
+                                          f"file://{nested}"))  # fmt: skip
+    with pytest.raises(ScenarioError, match="no_table.sdf"):
+        load_scenario(path)
+    out = tmp_path / "view.html"
+    assert main(["view", "--scenario-file", str(path), "--html", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no_table.sdf" in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_an_alias_bomb_in_a_scenario_file_is_refused(tmp_path):
+    lines = ["x0: &x0 [" + ", ".join(["lol"] * 10) + "]"]
+    lines += [f"x{i}: &x{i} [" + ", ".join([f"*x{i - 1}"] * 10) + "]" for i in range(1, 9)]
+    path = _write(tmp_path, SHIPPED.read_text() + "\n".join(lines) + "\n")
+    with pytest.raises(ScenarioError, match="alias"):
+        load_scenario(path)
