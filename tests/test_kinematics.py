@@ -245,6 +245,15 @@ def test_joint_limit_factor():
     assert K.joint_limit_factor(qs).shape == (5000,)
 
 
+@pytest.mark.parametrize("k", [-1.0, 0.0, float("nan"), float("inf")])
+def test_joint_limit_factor_wants_a_positive_k(k):
+    """A negative k gave factors below 0, outside [0, 1]."""
+    from bimanual.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="k must be a positive number"):
+        K.joint_limit_factor(Q_READY, k=k)
+
+
 def test_joint_limit_distance():
     mid = (Q_MIN + Q_MAX) / 2
     assert K.joint_limit_distance(mid) == pytest.approx(np.min(Q_MAX - Q_MIN) / 2)

@@ -425,3 +425,23 @@ def test_bad_input_raises():
         S.check_stability(X, [X], q, [X], MASS, tau_max=np.zeros(7))
     with pytest.raises(S.StabilityInputError, match="q must"):
         S.check_stability_batch(X[None], X[None, None], np.zeros((1, 2, 7)), X[None], MASS)
+
+
+@pytest.mark.parametrize(
+    "size, kwargs",
+    [
+        ([0.0, 0.4, 0.02], {}),
+        ([0.6, -0.4, 0.02], {}),
+        ([0.6, 0.4, float("nan")], {}),
+        ([0.6, 0.4], {}),
+        (SIZE, {"spacing": 0.0}),
+        (SIZE, {"spacing": float("inf")}),
+        (SIZE, {"corner_margin": -0.01}),
+    ],
+)
+def test_edge_grasp_candidates_want_a_real_board(size, kwargs):
+    """A board of zero length (or a bad spacing) gave candidates."""
+    from bimanual.errors import ParameterError
+
+    with pytest.raises(ParameterError):
+        edge_grasp_candidates(size, **kwargs)

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bimanual.errors import ParameterError
+
 EDGES = ("+x", "-x", "+y", "-y")
 FLIPS = ("a", "b")
 
@@ -64,6 +66,25 @@ def _edge_axes(edge: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.0, sign, 0.0]), np.array([1.0, 0.0, 0.0])
 
 
+def _board_size(size_m) -> np.ndarray:
+    """``size_m`` as three positive finite lengths [m], or a ParameterError."""
+    try:
+        size = np.asarray(size_m, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"size_m must be three lengths [m], got {size_m!r}") from None
+    if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+        raise ParameterError(f"size_m must be three positive lengths [m], got {size_m!r}")
+    return size
+
+
+def _length(value, name: str, positive: bool) -> float:
+    x = float(value)
+    if not (np.isfinite(x) and (x > 0 if positive else x >= 0)):
+        sign = "positive" if positive else "non-negative"
+        raise ParameterError(f"{name} must be a {sign} length [m], got {value}")
+    return x
+
+
 def grasp_id(edge: str, s: float, flip: str) -> str:
     """The id of the grasp on ``edge`` at ``s`` [m] with ``flip``."""
     return f"{edge}/{s:+.3f}/{flip}"
@@ -83,7 +104,7 @@ def edge_grasp(
     """
     if flip not in FLIPS:
         raise ValueError(f"unknown flip {flip!r}; expected one of {FLIPS}")
-    size = np.asarray(size_m, dtype=float)
+    size = _board_size(size_m)
     n, t = _edge_axes(edge)
     half_extent = 0.5 * float(size[0] if edge[1] == "x" else size[1])
     half_length = 0.5 * float(size[1] if edge[1] == "x" else size[0])
@@ -117,10 +138,15 @@ def edge_grasp_candidates(
         spacing: distance between neighbouring candidates along an edge [m].
         corner_margin: distance kept from each corner [m].
         depth: TCP inside the edge [m].
+
+    Raises:
+        ParameterError: a board size that is not three positive lengths, a spacing that
+            is not positive, a negative margin or depth.
     """
-    if spacing <= 0:
-        raise ValueError(f"spacing must be positive, got {spacing}")
-    size = np.asarray(size_m, dtype=float)
+    size = _board_size(size_m)
+    spacing = _length(spacing, "spacing", positive=True)
+    corner_margin = _length(corner_margin, "corner_margin", positive=False)
+    depth = _length(depth, "depth", positive=False)
     grasps = []
     for edge in edges:
         half_length = 0.5 * float(size[1] if edge[1] == "x" else size[0])

@@ -40,6 +40,7 @@ from bimanual.core.panda import (
     Q_MAX,
     Q_MIN,
 )
+from bimanual.errors import ParameterError
 
 Frame = Literal["tcp", "flange"]
 
@@ -372,9 +373,14 @@ def joint_limit_factor(q: np.ndarray, k: float | None = None) -> np.ndarray:
 
     Returns:
         l: (...,) in [0, 1].
+
+    Raises:
+        ParameterError: k is not a positive number.
     """
     q = np.asarray(q, dtype=float)
     k = JOINT_LIMIT_K if k is None else float(k)
+    if not (np.isfinite(k) and k > 0):
+        raise ParameterError(f"joint_limit_factor: k must be a positive number, got {k}")
     rel = (q - Q_MIN) * (Q_MAX - q) / (Q_MAX - Q_MIN) ** 2
     inside = np.all((q >= Q_MIN) & (q <= Q_MAX), axis=-1)
     l = -np.expm1(-k * np.prod(rel, axis=-1))
