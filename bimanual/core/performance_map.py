@@ -974,7 +974,8 @@ def load_or_build_map(
     The cached file (:func:`map_cache_path`) is used if it is intact and its parameter
     and model hashes match. Otherwise it is rebuilt with a :class:`MapCacheWarning`
     (stale or corrupt file), or silently if there is none, and written atomically. A map
-    that cannot be saved is returned anyway, with a warning.
+    that cannot be saved (a read-only cache folder, checked before the build) is returned
+    anyway, with a warning.
 
     Args:
         params: build parameters (defaults: :class:`MapParams`).
@@ -993,9 +994,18 @@ def load_or_build_map(
             warnings.warn(f"corrupt performance map, rebuilding it: {e}", MapCacheWarning, 2)
     else:
         _log.info("no cached performance map at %s; building it", path)
-    pmap = build_map(params, workers=workers, progress=progress)
-    try:
-        pmap.save(path)
+    from bimanual.io import check_output
+
+    try:  # before the build: the warning comes at once, not after it
+        check_output(path, what="map cache")
+        save = True
     except BimanualError as e:
         warnings.warn(f"performance map not cached: {e}", MapCacheWarning, 2)
+        save = False
+    pmap = build_map(params, workers=workers, progress=progress)
+    if save:
+        try:
+            pmap.save(path)
+        except BimanualError as e:
+            warnings.warn(f"performance map not cached: {e}", MapCacheWarning, 2)
     return pmap
