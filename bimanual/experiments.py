@@ -827,13 +827,13 @@ def run_comparison(
             f"unknown task kind {kind!r}; expected one of {', '.join(TASK_KINDS)}"
         )
     _check_counts(instances, seed, workers)
+    out_dir = check_output_folder(out_dir, "experiment folder")
     resolved = _resolve_planners(planners)
     unknown = set(planner_kwargs or {}) - set(resolved)
     if unknown:
         raise ExperimentError(f"planner_kwargs for planners not compared: {sorted(unknown)}")
     generate_task(kind, seed, **dict(task_kwargs or {}))  # bad parameters fail here
     load_scenario(scenario_file, scenario_name)
-    out_dir = check_output_folder(out_dir, "experiment folder")
     specs = make_specs(
         kind, instances, seed, resolved, simulate=simulate, task_kwargs=task_kwargs,
         planner_kwargs=planner_kwargs, scenario_file=scenario_file, scenario_name=scenario_name,

@@ -74,9 +74,9 @@ def run(args) -> int:
     if args.check is not None:
         if args.task is not None or args.output is not None:
             raise BimanualError("plan: --check takes only the plan file")
+        plan = Plan.load(args.check)
         from ..core.validate import validate_plan
 
-        plan = Plan.load(args.check)
         report = validate_plan(plan, load_scenario_from_args(args))
         if report.ok:
             print(f"{args.check}: ok ({len(plan.segments)} segments checked)")
@@ -87,12 +87,12 @@ def run(args) -> int:
         return EXIT_PROBLEMS
     if args.task is None or args.output is None:
         raise BimanualError("plan: give TASK.yaml and -o plan.json (or --check PLAN)")
+    check_outputs({"-o": args.output}, inputs=[args.task, args.scenario_file])
+    task = load_task(args.task)
     from ..planners import get_planner, planner_call_kwargs
 
-    check_outputs({"-o": args.output}, inputs=[args.task, args.scenario_file])
     planner = get_planner(args.planner)
     kwargs = planner_call_kwargs(args.planner, not args.no_motion_check)
-    task = load_task(args.task)
     scenario = load_scenario_from_args(args)
     plan = planner(task, scenario, seed=args.seed, online=args.online, **kwargs)
     plan.scenario = {

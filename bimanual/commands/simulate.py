@@ -76,17 +76,25 @@ def metrics_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def load_or_plan(args, task, scenario):
-    """The plan of ``--plan`` (for the task and passing the plan checker) or a new one
-    from the planner."""
+def load_plan_for(args, task):
+    """The plan of ``--plan``, read and checked to be for ``task`` (no scenario needed)."""
     from ..core.plan import Plan, PlanError
+
+    plan = Plan.load(args.plan)
+    if plan.task != task:
+        raise PlanError(f"{args.plan}: the plan is for another task than {args.task}")
+    return plan
+
+
+def load_or_plan(args, task, scenario, plan=None):
+    """The plan of ``--plan`` (``plan`` if already read by :func:`load_plan_for`), for the
+    task and passing the plan checker, or a new one from the planner."""
+    from ..core.plan import PlanError
 
     if args.plan is not None:
         from ..core.validate import validate_plan
 
-        plan = Plan.load(args.plan)
-        if plan.task != task:
-            raise PlanError(f"{args.plan}: the plan is for another task than {args.task}")
+        plan = load_plan_for(args, task) if plan is None else plan
         report = validate_plan(plan, scenario)
         if not report.ok:
             raise PlanError(
@@ -113,16 +121,18 @@ def run(args) -> int:
     from ..core.tasks import load_task
     from ..errors import BimanualError
     from ..io import check_outputs, npz_writer, text_writer, write_files
-    from ..simulate import SimulatePlan
 
     if args.plan is not None and args.plan_out is not None:
         raise BimanualError("simulate: --plan-out writes the plan made here; not with --plan")
     outputs = {"-o": args.output, "--log": args.log, "--html": args.html}
     outputs["--plan-out"] = args.plan_out
     check_outputs(outputs, inputs=[args.task, args.plan, args.scenario_file])
+    task = load_task(args.task)  # the inputs first: they are quick to refuse
+    given = load_plan_for(args, task) if args.plan is not None else None
     scenario = load_scenario_from_args(args)
-    task = load_task(args.task)
-    plan = load_or_plan(args, task, scenario)
+    plan = load_or_plan(args, task, scenario, given)
+    from ..simulate import SimulatePlan
+
     if args.plan is None:
         from .plan import summary
 
