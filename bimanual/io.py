@@ -21,12 +21,13 @@ Inputs
 :func:`read_text` reads a UTF-8 text file of at most ``max_bytes`` (it reads no more
 than that, so ``/dev/zero`` or a growing file cannot exhaust the memory).
 :func:`load_yaml` parses YAML with libyaml's C parser where PyYAML has it (the pure
-Python one otherwise) and checks the parsed node graph before building any Python
-object: at most ``max_nodes`` nodes and ``max_chars`` characters of scalars with every
-alias expanded (an alias counts as a copy of what it names, so a "billion laughs" file
-of nested aliases is refused from its structure, whatever its size, and what is read
-can be written back within the same limits), nesting at most ``max_depth`` deep, no
-alias inside the node it names (a recursive structure).
+Python one otherwise) and first checks the parser's stream of events, before any node
+or Python object is built: at most ``max_nodes`` values and ``max_chars`` characters of
+scalars with every alias expanded (an alias counts as a copy of what it names, so a
+"billion laughs" file of nested aliases is refused from its structure, whatever its
+size, and what is read can be written back within the same limits), nesting at most
+``max_depth`` deep, no alias inside the value it names (a recursive structure). The
+check stops at the first limit passed, so refusing a file costs no more than its limit.
 """
 
 from __future__ import annotations
@@ -366,15 +367,16 @@ def load_yaml(
     max_depth: int,
     max_chars: int,
 ):
-    """Parses one YAML document with ``loader`` (a SafeLoader subclass), checking its node
-    graph before any object is built (module docstring).
+    """Parses one YAML document with ``loader`` (a SafeLoader subclass), after checking
+    its events, before any node or object is built (module docstring).
 
     Raises:
         error: ``"<source>: not valid YAML: ..."`` or a limit named.
     """
     try:
+        _check_events(text, loader, source, error, max_nodes, max_depth, max_chars)
         parser = loader(text)
-    except (yaml.YAMLError, ValueError, TypeError) as e:
+    except yaml.YAMLError as e:
         raise error(f"{source}: not valid YAML: {_one_line(e)}") from None
     try:
         try:
@@ -385,7 +387,6 @@ def load_yaml(
             raise error(f"{source}: not valid YAML: nested too deeply") from None
         if node is None:
             return None
-        _check_node_graph(node, source, error, max_nodes, max_depth, max_chars)
         try:
             return parser.construct_document(node)
         except yaml.YAMLError as e:
@@ -401,57 +402,56 @@ def _one_line(e: Exception) -> str:
     return " ".join(str(e).split())
 
 
-def _check_node_graph(
-    root, source: str, error, max_nodes: int, max_depth: int, max_chars: int
+def _check_events(
+    text: str, loader: type, source: str, error, max_nodes: int, max_depth: int, max_chars: int
 ) -> None:
-    """Size (nodes and scalar characters) with aliases expanded and depth of a composed
-    YAML node graph, in one iterative pass (each node once, however often aliased)."""
-    size: dict[int, int] = {}
-    chars: dict[int, int] = {}
-    depth: dict[int, int] = {}
-    active: set[int] = set()
-
-    def children(node) -> list:
-        if isinstance(node, yaml.MappingNode):
-            return [n for pair in node.value for n in pair]
-        if isinstance(node, yaml.SequenceNode):
-            return list(node.value)
-        return []
-
-    stack = [(root, False)]
-    while stack:
-        node, leaving = stack.pop()
-        key = id(node)
-        kids = children(node)
-        if leaving:
-            active.discard(key)
-            n = 1 + sum(size[id(c)] for c in kids)
-            m = sum(chars[id(c)] for c in kids)
-            d = 1 + max((depth[id(c)] for c in kids), default=0)
-            if n > max_nodes or m > max_chars:
-                what = (
-                    f"{max_nodes:,} YAML values" if n > max_nodes else f"{max_chars:,} characters"
-                )
-                raise error(
-                    f"{source}: more than {what} with every alias expanded (anchors and "
-                    "aliases that multiply the document are refused)"
-                )
-            if d > max_depth:
-                raise error(f"{source}: YAML nested more than {max_depth} levels deep")
-            size[key], chars[key], depth[key] = n, m, d
-            continue
-        if key in size:
-            continue
-        if not kids:
-            value = node.value if isinstance(node, yaml.ScalarNode) else ""
-            size[key], chars[key], depth[key] = 1, len(value), 0
-            if len(value) > max_chars:
-                raise error(f"{source}: a YAML value of more than {max_chars:,} characters")
-            continue
-        active.add(key)
-        stack.append((node, True))
-        for c in kids:
-            if id(c) in active:
-                raise error(f"{source}: a YAML alias refers to a value that contains it")
-            if id(c) not in size:
-                stack.append((c, False))
+    """Streams the parser's events (no nodes are built) and counts the values and the
+    scalars' characters with every alias expanded (an alias adds the size of what its
+    anchor names), the nesting depth, and aliases inside their own anchor; stops at the
+    first limit passed, so a large or multiplying file costs no more than the limit."""
+    sizes: dict[str, tuple[int, int]] = {}  # anchor -> (values, characters)
+    stack: list[list] = []  # open collections: [values, characters, anchor]
+    open_anchors: set[str] = set()
+    total_nodes = total_chars = 0
+    parser = loader(text)
+    try:
+        while parser.check_event():
+            event = parser.get_event()
+            if isinstance(event, yaml.CollectionStartEvent):
+                if len(stack) >= max_depth:
+                    raise error(f"{source}: YAML nested more than {max_depth} levels deep")
+                stack.append([1, 0, event.anchor])
+                if event.anchor is not None:
+                    open_anchors.add(event.anchor)
+                n, c = 1, 0
+            elif isinstance(event, yaml.CollectionEndEvent):
+                n, c, anchor = stack.pop()
+                if anchor is not None:
+                    sizes[anchor] = (n, c)
+                    open_anchors.discard(anchor)
+                if stack:
+                    stack[-1][0] += n
+                    stack[-1][1] += c
+                continue  # counted in the totals as its parts arrived
+            elif isinstance(event, yaml.ScalarEvent):
+                n, c = 1, len(event.value)
+                if event.anchor is not None:
+                    sizes[event.anchor] = (n, c)
+            elif isinstance(event, yaml.AliasEvent):
+                if event.anchor in open_anchors:
+                    raise error(f"{source}: a YAML alias refers to a value that contains it")
+                n, c = sizes.get(event.anchor, (1, 0))  # an unknown one: the loader says so
+            else:
+                continue
+            if stack and not isinstance(event, yaml.CollectionStartEvent):
+                stack[-1][0] += n
+                stack[-1][1] += c
+            total_nodes += n
+            total_chars += c
+            if total_nodes > max_nodes or total_chars > max_chars:
+                what = f"{max_nodes:,} YAML values"
+                if total_nodes <= max_nodes:
+                    what = f"{max_chars:,} characters of YAML values"
+                raise error(f"{source}: more than {what} (an alias counts as what it names)")
+    finally:
+        parser.dispose()
