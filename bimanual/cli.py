@@ -49,8 +49,16 @@ def build_parser():
     return parser
 
 
+def _format_warning(message, category, filename, lineno, line=None) -> str:
+    """A warning (a map that cannot be cached, a damaged run left out) as one line."""
+    return f"bimanual: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
+        import warnings
+
+        warnings.formatwarning = _format_warning
         parser = build_parser()
         args = parser.parse_args(argv)
         return args.func(args)
