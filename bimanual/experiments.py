@@ -79,7 +79,7 @@ import platform
 import time
 import traceback
 import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -90,7 +90,6 @@ import numpy as np
 
 from .errors import BimanualError
 from .io import (
-    atomic_write,
     atomic_write_text,
     check_output_folder,
     npz_writer,
@@ -524,10 +523,6 @@ def run_path(out_dir: str | Path, planner: str, instance: int, suffix: str = ".j
     return Path(out_dir) / "runs" / planner / f"{instance:03d}{suffix}"
 
 
-def _write_json(path: Path, data) -> Path:
-    return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n")
-
-
 def load_record(path: str | Path) -> dict | None:
     """A run record, or None when the file is missing or not a run record."""
     try:
@@ -887,19 +882,22 @@ def write_aggregates(
     out_dir: str | Path, records: Sequence[Mapping], setup: Mapping, plots: bool = True
 ) -> list[Path]:
     """Writes ``experiment.json``, ``results.csv``, ``table.md`` and (``plots``) the plots
-    of ``records`` into ``out_dir``; returns the paths (experiment.json not listed)."""
+    of ``records`` into ``out_dir``, all or none (:func:`bimanual.io.write_files`);
+    returns the paths (experiment.json not listed)."""
     out_dir = Path(out_dir)
     planners = list(setup["planners"])
     meta = dict(setup)
     meta["runs"] = len(records)
     meta["versions"] = _versions()
-    _write_json(out_dir / "experiment.json", meta)
-    files = [write_results_csv(records, out_dir / "results.csv")]
     table = format_table(records, setup["kind"], planners, setup)
-    files.append(atomic_write_text(out_dir / "table.md", table))
+    items = [
+        (out_dir / "experiment.json", text_writer(json.dumps(jsonable(meta), indent=1) + "\n")),
+        (out_dir / "results.csv", text_writer(results_csv_text(records))),
+        (out_dir / "table.md", text_writer(table)),
+    ]
     if plots:
-        files += write_plots(out_dir, records, planners)
-    return files
+        items += plot_files(out_dir, records, planners)
+    return write_files(items)[1:]
 
 
 def _versions() -> dict:
@@ -956,6 +954,11 @@ def csv_row(record: Mapping) -> dict:
 
 
 def write_results_csv(records: Sequence[Mapping], path: str | Path) -> Path:
+    """Writes ``results.csv`` (:func:`results_csv_text`) atomically."""
+    return atomic_write_text(path, results_csv_text(records))
+
+
+def results_csv_text(records: Sequence[Mapping]) -> str:
     """``results.csv``: one row per run, every metric a column (empty: none)."""
     columns = csv_columns(records)
     buf = io.StringIO()
@@ -964,7 +967,7 @@ def write_results_csv(records: Sequence[Mapping], path: str | Path) -> Path:
     for r in records:
         row = csv_row(r)
         writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in columns})
-    return atomic_write_text(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def _values(records, planner: str, key: str, section: str) -> np.ndarray:
@@ -1168,8 +1171,8 @@ def _figure(*args, **kwargs):
     return Figure(*args, **kwargs)
 
 
-def _save_figure(fig, path: Path) -> Path:
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+def _figure_writer(fig):
+    return lambda tmp: fig.savefig(tmp, format="png", dpi=110)
 
 
 def _spans(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
@@ -1283,18 +1286,31 @@ def write_plots(
     planners: Sequence[str],
     trace_instance: int | None = None,
 ) -> list[Path]:
-    """Writes the plots of ``records`` into ``out_dir``: ``planning.png`` always;
-    ``sigma_min.png`` (one instance: ``trace_instance``, else the first that every planner
-    with a time series has), ``path_lengths.png`` and ``execution_time.png`` when runs
-    were simulated. Returns the paths written."""
+    """Writes the plots of ``records`` into ``out_dir`` (:func:`plot_files`), all or none.
+    Returns the paths written."""
+    return write_files(plot_files(out_dir, records, planners, trace_instance))
+
+
+def plot_files(
+    out_dir: str | Path,
+    records: Sequence[Mapping],
+    planners: Sequence[str],
+    trace_instance: int | None = None,
+) -> list[tuple[Path, Callable[[Path], None]]]:
+    """The plots of ``records`` as ``(path, write)`` pairs for
+    :func:`bimanual.io.write_files`: ``planning.png`` always; ``sigma_min.png`` (one
+    instance: ``trace_instance``, else the first that every planner with a time series
+    has), ``path_lengths.png`` and ``execution_time.png`` when runs were simulated."""
     out_dir = Path(out_dir)
-    files = [_save_figure(plot_planning(records, planners), out_dir / "planning.png")]
+    files = [(out_dir / "planning.png", _figure_writer(plot_planning(records, planners)))]
     simulated = [r for r in records if r.get("metrics")]
     if not simulated:
         return files
-    files.append(_save_figure(plot_path_lengths(records, planners), out_dir / "path_lengths.png"))
     files.append(
-        _save_figure(plot_execution_times(records, planners), out_dir / "execution_time.png")
+        (out_dir / "path_lengths.png", _figure_writer(plot_path_lengths(records, planners)))
+    )
+    files.append(
+        (out_dir / "execution_time.png", _figure_writer(plot_execution_times(records, planners)))
     )
     have = {p: {r["instance"] for r in simulated if r["planner"] == p} for p in planners}
     with_traces = [p for p in planners if have[p]]
@@ -1312,7 +1328,7 @@ def write_plots(
     if traces:
         kind = simulated[0].get("kind", "")
         fig = plot_sigma_min(traces, f"{kind}, instance {trace_instance}: sigma_min over time")
-        files.append(_save_figure(fig, out_dir / "sigma_min.png"))
+        files.append((out_dir / "sigma_min.png", _figure_writer(fig)))
     return files
 
 

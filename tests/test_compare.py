@@ -428,6 +428,31 @@ def test_a_damaged_time_series_is_left_out_of_the_plots(held, tmp_path):
     assert (copy / "table.md").exists() and not (copy / "sigma_min.png").exists()
 
 
+def test_the_aggregates_are_written_all_or_none(held, tmp_path, monkeypatch):
+    import errno
+
+    from bimanual import experiments
+    from bimanual.errors import OutputError
+
+    out, result = held
+    setup = {"kind": "drilling", "planners": ["hold"], "instances": 2, "seed": 0}
+
+    def full_disk(fig):
+        def write(tmp):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        return write
+
+    monkeypatch.setattr(experiments, "_figure_writer", full_disk)
+    with pytest.raises(OutputError, match="No space left on device"):
+        experiments.write_aggregates(tmp_path, result.records, setup)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    files = experiments.write_aggregates(tmp_path, result.records, setup)
+    assert {f.name for f in files} >= {"results.csv", "table.md", "planning.png"}
+    assert (tmp_path / "experiment.json").exists()
+
+
 _SPIN = """
 import sys
 sys.path.insert(0, sys.argv[2])
