@@ -1382,7 +1382,8 @@ def experiment_main(
 ) -> int:
     """The command line of an experiment script (``diagrams/task*.py``): runs
     :func:`run_comparison` with the paper's set-up as defaults, prints the table and
-    where it wrote. Returns the exit code (2: bad input; 1: runs left unfinished)."""
+    where it wrote. Returns the exit code (2: bad input; 1: runs left unfinished; 130:
+    interrupted)."""
     import sys
 
     p = argparse.ArgumentParser(description=description)
@@ -1415,6 +1416,9 @@ def experiment_main(
     except BimanualError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     print(result.table)
     print(describe(result))
     return 0 if result.complete else 1
