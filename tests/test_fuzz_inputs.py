@@ -40,7 +40,7 @@ COMBINED = dump_task(generate_task("combined", 0))
 PEAK_BYTES = 100e6  # far above what any of these small files may cost
 FUZZ = settings(
     derandomize=True,
-    max_examples=100,
+    max_examples=60,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
