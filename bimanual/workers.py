@@ -4,10 +4,12 @@ parent and end with it.
 Ctrl-C reaches the whole process group; the parent handles it and ends the workers, so
 they must print no traceback of their own. Workers are started inside :func:`spawning`,
 which ignores SIGINT while they start (an ignored signal stays ignored across ``exec``,
-so a worker is never interruptible while it imports), and :func:`init_worker`, the
-pools' initializer, keeps it ignored and starts a daemon thread that ends the worker
-within about a second once its parent has died, however it died (SIGKILL included),
-instead of leaving it to finish a run nobody will collect. :func:`terminate_workers`
+so a worker cannot be interrupted while it imports) and blocks it in the parent's
+thread meanwhile (a Ctrl-C in that moment is delivered when the block ends, unless
+another thread takes it: then it is lost). :func:`init_worker`, the pools' initializer,
+keeps SIGINT ignored and starts a daemon thread that ends the worker within about a
+second once its parent has died, however it died (SIGKILL included), instead of leaving
+it to finish a run nobody will collect. :func:`terminate_workers`
 ends a ``ProcessPoolExecutor``'s workers at once (its ``shutdown`` would wait for the
 runs in progress).
 """
@@ -26,16 +28,25 @@ PARENT_POLL_S = 0.5
 
 @contextlib.contextmanager
 def spawning():
-    """Ignores SIGINT in this process while worker processes are started in the block
-    (a Ctrl-C in that moment is lost; the main thread only, else nothing changes)."""
+    """Ignores SIGINT while worker processes are started in the block (the workers
+    inherit it) and blocks it meanwhile in this thread, so that a Ctrl-C then is
+    delivered when the block ends (Linux keeps a signal that every thread blocks
+    pending, even while it is ignored). A Ctrl-C that another thread takes in those few
+    milliseconds (about 20 ms for two workers here) is lost. The main thread only;
+    elsewhere nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    block = hasattr(signal, "pthread_sigmask")
+    if block:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        if block:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def init_worker(*_args) -> None:

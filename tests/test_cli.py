@@ -93,6 +93,7 @@ def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     """SIGINT to the whole process group, as a terminal sends it, during a map build with
     two worker processes."""
     import os
+    import re
     import signal
 
     out = tmp_path / "map.npz"
@@ -103,7 +104,9 @@ def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     )  # fmt: skip
     try:
         err = b""
-        while b"map:" not in err:  # the progress bar (no line ends): the build has started
+        # The progress bar (no line ends): its first two counts come before the pool
+        # starts, a third once the workers compute.
+        while len(set(re.findall(rb"(\d+)/\d+ \[", err))) < 3:
             chunk = os.read(proc.stderr.fileno(), 4096)
             assert chunk, "the build ended before it was interrupted"
             err += chunk
