@@ -13,9 +13,10 @@ MAX_OPERATIONS = 200
 MAX_TASK_FILE_BYTES = 1 << 20
 """Size of a task file (1 MiB; a 200-operation task file takes about 60 KB)."""
 
-MAX_PLAN_FILE_BYTES = 64 << 20
-"""Size of a plan file (64 MiB; joint paths make the baselines' plans the largest, a few
-megabytes)."""
+MAX_PLAN_FILE_BYTES = 16 << 20
+"""Size of a plan file (16 MiB; joint paths make the baselines' plans the largest: the
+minimal-regrasp plan of the combined task, seed 0, has 1,401 path samples in 0.6 MB. A
+16 MiB file of the smallest JSON values takes about 450 MB to parse)."""
 
 MAX_SCENARIO_FILE_BYTES = 1 << 20
 """Size of a scenario file (1 MiB)."""
