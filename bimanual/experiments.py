@@ -23,8 +23,8 @@ Folder layout (``out_dir``)::
     table.md                        mean +- std per planner after the paper's Table I
     sigma_min.png, path_lengths.png, execution_time.png, planning.png
 
-The result files are written by this process, each atomically
-(:func:`bimanual.io.atomic_write`), the run's JSON last, as runs finish: an interrupted
+The result files are written by this process as runs finish, each run's together
+(:func:`bimanual.io.write_files`: all or none), its JSON last: an interrupted
 comparison keeps what it finished, and running it again (same folder, same set-up) skips
 every run whose JSON exists (failed ones too, unless ``retry_failed``). A folder that
 holds runs of another set-up (kind, seeds, task parameters, planner options, simulated or
@@ -78,7 +78,8 @@ import multiprocessing
 import platform
 import time
 import traceback
-from collections.abc import Iterable, Mapping, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -88,7 +89,14 @@ from typing import Any
 import numpy as np
 
 from .errors import BimanualError
-from .io import atomic_write, atomic_write_text
+from .io import (
+    atomic_write_text,
+    check_output_folder,
+    npz_writer,
+    text_writer,
+    write_files,
+)
+from .workers import init_worker, spawning, terminate_workers
 
 RUN_FORMAT = "bimanual-run"
 RUN_VERSION = 1
@@ -515,18 +523,6 @@ def run_path(out_dir: str | Path, planner: str, instance: int, suffix: str = ".j
     return Path(out_dir) / "runs" / planner / f"{instance:03d}{suffix}"
 
 
-def _write_json(path: Path, data) -> Path:
-    return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n")
-
-
-def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **{k: np.asarray(v) for k, v in arrays.items()})
-
-    return atomic_write(path, write)
-
-
 def load_record(path: str | Path) -> dict | None:
     """A run record, or None when the file is missing or not a run record."""
     try:
@@ -539,22 +535,37 @@ def load_record(path: str | Path) -> dict | None:
 
 
 def load_trace(out_dir: str | Path, planner: str, instance: int) -> dict[str, np.ndarray] | None:
-    """A run's time series (:data:`TRACE_KEYS`), or None when it has none."""
+    """A run's time series (:data:`TRACE_KEYS`), or None when it has none or its file is
+    damaged (truncated, not an archive, arrays missing; a warning says so)."""
     path = run_path(out_dir, planner, instance, ".npz")
     if not path.exists():
         return None
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            trace = {k: data[k] for k in data.files}
+    except Exception as e:  # a damaged archive raises from zipfile, zlib or numpy
+        message = f"{path}: damaged time series left out ({type(e).__name__}: {e})"
+        warnings.warn(message, stacklevel=2)
+        return None
+    missing = [k for k in TRACE_KEYS if k not in trace]
+    if missing:
+        warnings.warn(f"{path}: time series without {missing} left out", stacklevel=2)
+        return None
+    return trace
 
 
 def _save_output(out_dir: Path, spec: RunSpec, out: RunOutput) -> None:
+    """A run's files, all or none (:func:`bimanual.io.write_files`), its JSON last."""
+    files = []
     if out.trace is not None:
-        _write_npz(run_path(out_dir, spec.planner, spec.instance, ".npz"), out.trace)
+        path = run_path(out_dir, spec.planner, spec.instance, ".npz")
+        files.append((path, npz_writer(out.trace)))
     if out.plan_json is not None:
-        atomic_write_text(
-            run_path(out_dir, spec.planner, spec.instance, ".plan.json"), out.plan_json
-        )
-    _write_json(run_path(out_dir, spec.planner, spec.instance), out.record)
+        path = run_path(out_dir, spec.planner, spec.instance, ".plan.json")
+        files.append((path, text_writer(out.plan_json)))
+    record = json.dumps(jsonable(out.record), indent=1) + "\n"
+    files.append((run_path(out_dir, spec.planner, spec.instance), text_writer(record)))
+    write_files(files)
 
 
 # The comparison -----------------------------------------------------------------------------
@@ -698,8 +709,11 @@ def _execute(specs, workers, scheduler, out_dir, bar, timeout_s) -> tuple[dict, 
         return done, []
     missing = []
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_one, spec): spec for spec in specs}
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=init_worker
+    ) as pool:
+        with spawning():  # the workers start with the first submissions
+            futures = {pool.submit(run_one, spec): spec for spec in specs}
         try:
             for future in as_completed(futures):
                 spec = futures[future]
@@ -709,7 +723,8 @@ def _execute(specs, workers, scheduler, out_dir, bar, timeout_s) -> tuple[dict, 
                     missing.append(spec)
                     continue
                 finish(spec, out)
-        except BaseException:
+        except BaseException:  # Ctrl-C, or a result that cannot be saved
+            terminate_workers(pool)  # first: shutdown forgets the processes
             pool.shutdown(wait=False, cancel_futures=True)
             raise
     return done, missing
@@ -807,13 +822,13 @@ def run_comparison(
             f"unknown task kind {kind!r}; expected one of {', '.join(TASK_KINDS)}"
         )
     _check_counts(instances, seed, workers)
+    out_dir = check_output_folder(out_dir, "experiment folder")
     resolved = _resolve_planners(planners)
     unknown = set(planner_kwargs or {}) - set(resolved)
     if unknown:
         raise ExperimentError(f"planner_kwargs for planners not compared: {sorted(unknown)}")
     generate_task(kind, seed, **dict(task_kwargs or {}))  # bad parameters fail here
     load_scenario(scenario_file, scenario_name)
-    out_dir = Path(out_dir)
     specs = make_specs(
         kind, instances, seed, resolved, simulate=simulate, task_kwargs=task_kwargs,
         planner_kwargs=planner_kwargs, scenario_file=scenario_file, scenario_name=scenario_name,
@@ -867,19 +882,22 @@ def write_aggregates(
     out_dir: str | Path, records: Sequence[Mapping], setup: Mapping, plots: bool = True
 ) -> list[Path]:
     """Writes ``experiment.json``, ``results.csv``, ``table.md`` and (``plots``) the plots
-    of ``records`` into ``out_dir``; returns the paths (experiment.json not listed)."""
+    of ``records`` into ``out_dir``, all or none (:func:`bimanual.io.write_files`);
+    returns the paths (experiment.json not listed)."""
     out_dir = Path(out_dir)
     planners = list(setup["planners"])
     meta = dict(setup)
     meta["runs"] = len(records)
     meta["versions"] = _versions()
-    _write_json(out_dir / "experiment.json", meta)
-    files = [write_results_csv(records, out_dir / "results.csv")]
     table = format_table(records, setup["kind"], planners, setup)
-    files.append(atomic_write_text(out_dir / "table.md", table))
+    items = [
+        (out_dir / "experiment.json", text_writer(json.dumps(jsonable(meta), indent=1) + "\n")),
+        (out_dir / "results.csv", text_writer(results_csv_text(records))),
+        (out_dir / "table.md", text_writer(table)),
+    ]
     if plots:
-        files += write_plots(out_dir, records, planners)
-    return files
+        items += plot_files(out_dir, records, planners)
+    return write_files(items)[1:]
 
 
 def _versions() -> dict:
@@ -936,6 +954,11 @@ def csv_row(record: Mapping) -> dict:
 
 
 def write_results_csv(records: Sequence[Mapping], path: str | Path) -> Path:
+    """Writes ``results.csv`` (:func:`results_csv_text`) atomically."""
+    return atomic_write_text(path, results_csv_text(records))
+
+
+def results_csv_text(records: Sequence[Mapping]) -> str:
     """``results.csv``: one row per run, every metric a column (empty: none)."""
     columns = csv_columns(records)
     buf = io.StringIO()
@@ -944,7 +967,7 @@ def write_results_csv(records: Sequence[Mapping], path: str | Path) -> Path:
     for r in records:
         row = csv_row(r)
         writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in columns})
-    return atomic_write_text(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def _values(records, planner: str, key: str, section: str) -> np.ndarray:
@@ -1148,8 +1171,8 @@ def _figure(*args, **kwargs):
     return Figure(*args, **kwargs)
 
 
-def _save_figure(fig, path: Path) -> Path:
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+def _figure_writer(fig):
+    return lambda tmp: fig.savefig(tmp, format="png", dpi=110)
 
 
 def _spans(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
@@ -1263,18 +1286,31 @@ def write_plots(
     planners: Sequence[str],
     trace_instance: int | None = None,
 ) -> list[Path]:
-    """Writes the plots of ``records`` into ``out_dir``: ``planning.png`` always;
-    ``sigma_min.png`` (one instance: ``trace_instance``, else the first that every planner
-    with a time series has), ``path_lengths.png`` and ``execution_time.png`` when runs
-    were simulated. Returns the paths written."""
+    """Writes the plots of ``records`` into ``out_dir`` (:func:`plot_files`), all or none.
+    Returns the paths written."""
+    return write_files(plot_files(out_dir, records, planners, trace_instance))
+
+
+def plot_files(
+    out_dir: str | Path,
+    records: Sequence[Mapping],
+    planners: Sequence[str],
+    trace_instance: int | None = None,
+) -> list[tuple[Path, Callable[[Path], None]]]:
+    """The plots of ``records`` as ``(path, write)`` pairs for
+    :func:`bimanual.io.write_files`: ``planning.png`` always; ``sigma_min.png`` (one
+    instance: ``trace_instance``, else the first that every planner with a time series
+    has), ``path_lengths.png`` and ``execution_time.png`` when runs were simulated."""
     out_dir = Path(out_dir)
-    files = [_save_figure(plot_planning(records, planners), out_dir / "planning.png")]
+    files = [(out_dir / "planning.png", _figure_writer(plot_planning(records, planners)))]
     simulated = [r for r in records if r.get("metrics")]
     if not simulated:
         return files
-    files.append(_save_figure(plot_path_lengths(records, planners), out_dir / "path_lengths.png"))
     files.append(
-        _save_figure(plot_execution_times(records, planners), out_dir / "execution_time.png")
+        (out_dir / "path_lengths.png", _figure_writer(plot_path_lengths(records, planners)))
+    )
+    files.append(
+        (out_dir / "execution_time.png", _figure_writer(plot_execution_times(records, planners)))
     )
     have = {p: {r["instance"] for r in simulated if r["planner"] == p} for p in planners}
     with_traces = [p for p in planners if have[p]]
@@ -1292,7 +1328,7 @@ def write_plots(
     if traces:
         kind = simulated[0].get("kind", "")
         fig = plot_sigma_min(traces, f"{kind}, instance {trace_instance}: sigma_min over time")
-        files.append(_save_figure(fig, out_dir / "sigma_min.png"))
+        files.append((out_dir / "sigma_min.png", _figure_writer(fig)))
     return files
 
 
@@ -1346,7 +1382,8 @@ def experiment_main(
 ) -> int:
     """The command line of an experiment script (``diagrams/task*.py``): runs
     :func:`run_comparison` with the paper's set-up as defaults, prints the table and
-    where it wrote. Returns the exit code (2: bad input; 1: runs left unfinished)."""
+    where it wrote. Returns the exit code (2: bad input; 1: runs left unfinished; 130:
+    interrupted)."""
     import sys
 
     p = argparse.ArgumentParser(description=description)
@@ -1379,6 +1416,9 @@ def experiment_main(
     except BimanualError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     print(result.table)
     print(describe(result))
     return 0 if result.complete else 1

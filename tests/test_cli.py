@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import pytest
 from meshcat_html import meshcat_paths
 
 from bimanual.cli import main
@@ -50,3 +51,72 @@ def test_demo_rejects_a_non_positive_duration(tmp_path):
     assert proc.returncode == 2
     assert "must be a positive number" in proc.stderr
     assert not out.exists()
+
+
+# Bad outputs and interrupts ------------------------------------------------------------------
+
+
+def _task(tmp_path):
+    from bimanual.core.tasks import generate_task, save_task
+
+    return save_task(generate_task("drilling", 0, n_holes=1), tmp_path / "task.yaml")
+
+
+def test_plan_outputs_are_checked_before_planning(tmp_path, unwritable, capsys):
+    """An output that is a folder, the task itself or in a folder that cannot be written
+    is refused at once (before: after planning, with a traceback; ``-o`` the task
+    replaced the task by the plan)."""
+    task = _task(tmp_path)
+    text = task.read_text()
+    for out, message in (
+        (tmp_path, "is a folder"),
+        (task, "is also an input"),
+        (unwritable / "plan.json", "cannot write"),
+    ):
+        argv = ["plan", str(task), "--no-motion-check", "-o", str(out)]
+        assert main(argv) == 2, out
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert task.read_text() == text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["task.yaml"]
+
+
+def test_help_documents_the_exit_codes(capsys):
+    for argv in (["--help"], ["plan", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        out = capsys.readouterr().out
+        assert "exit codes:" in out and "problems" in out and "bad input" in out
+
+
+def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
+    """SIGINT to the whole process group, as a terminal sends it, during a map build with
+    two worker processes."""
+    import os
+    import re
+    import signal
+
+    out = tmp_path / "map.npz"
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bimanual.cli", "map", "build", "--workers", "2", "-o", str(out)],
+        stderr=subprocess.PIPE, env=env, start_new_session=True,
+    )  # fmt: skip
+    try:
+        err = b""
+        # The progress bar (no line ends): its first two counts come before the pool
+        # starts, a third once the workers compute.
+        while len(set(re.findall(rb"(\d+)/\d+ \[", err))) < 3:
+            chunk = os.read(proc.stderr.fileno(), 4096)
+            assert chunk, "the build ended before it was interrupted"
+            err += chunk
+        os.killpg(proc.pid, signal.SIGINT)
+        err = (err + proc.stderr.read()).decode()
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.stderr.close()
+    assert code == 130, err
+    assert "bimanual: interrupted" in err and "Traceback" not in err, err
+    assert not any(p.is_file() for p in tmp_path.rglob("*"))

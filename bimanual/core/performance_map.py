@@ -424,7 +424,10 @@ _WORKER_SETUP: _Setup | None = None
 
 
 def _init_worker(params_json: str) -> None:
+    from bimanual.workers import init_worker
+
     global _WORKER_SETUP
+    init_worker()  # Ctrl-C is the parent's; the worker ends with its parent
     _WORKER_SETUP = _setup(MapParams.from_json(params_json))
 
 
@@ -491,10 +494,14 @@ def build_map(
         for i, idx in enumerate(chunks):
             store(i, _evaluate_positions(setup, idx))
     else:
+        from bimanual.workers import spawning
+
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(
-            min(workers, len(chunks)), initializer=_init_worker, initargs=(params.to_json(),)
-        ) as pool:
+        with spawning():  # the workers start here
+            pool = ctx.Pool(
+                min(workers, len(chunks)), initializer=_init_worker, initargs=(params.to_json(),)
+            )
+        with pool:
             for chunk_id, result in pool.imap_unordered(_worker_task, enumerate(chunks)):
                 store(chunk_id, result)
     return PerformanceMap.from_medians(params, m, eta, l, reachable, model=model_hash())
@@ -967,7 +974,8 @@ def load_or_build_map(
     The cached file (:func:`map_cache_path`) is used if it is intact and its parameter
     and model hashes match. Otherwise it is rebuilt with a :class:`MapCacheWarning`
     (stale or corrupt file), or silently if there is none, and written atomically. A map
-    that cannot be saved is returned anyway, with a warning.
+    that cannot be saved (a read-only cache folder, checked before the build) is returned
+    anyway, with a warning.
 
     Args:
         params: build parameters (defaults: :class:`MapParams`).
@@ -986,9 +994,18 @@ def load_or_build_map(
             warnings.warn(f"corrupt performance map, rebuilding it: {e}", MapCacheWarning, 2)
     else:
         _log.info("no cached performance map at %s; building it", path)
-    pmap = build_map(params, workers=workers, progress=progress)
-    try:
-        pmap.save(path)
+    from bimanual.io import check_output
+
+    try:  # before the build: the warning comes at once, not after it
+        check_output(path, what="map cache")
+        save = True
     except BimanualError as e:
         warnings.warn(f"performance map not cached: {e}", MapCacheWarning, 2)
+        save = False
+    pmap = build_map(params, workers=workers, progress=progress)
+    if save:
+        try:
+            pmap.save(path)
+        except BimanualError as e:
+            warnings.warn(f"performance map not cached: {e}", MapCacheWarning, 2)
     return pmap
