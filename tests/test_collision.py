@@ -3,6 +3,7 @@ brute force."""
 
 from pathlib import Path
 
+import numba  # noqa: F401  (a required dependency: the compiled paths are tested, not skipped)
 import numpy as np
 import pytest
 from pydrake.geometry import Box as DrakeBox
@@ -24,7 +25,6 @@ from bimanual.station import MakeBimanualStation
 ARM_OF = {"panda_left": "left", "panda_right": "right"}
 ARMS = ("left", "right")
 N_DRAKE = 300
-KERNELS = C._kernels.AVAILABLE  # numba installed: the tracker's compiled path exists
 
 
 @pytest.fixture(scope="module")
@@ -763,7 +763,7 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled,
         12, influence_distance=0.1, cache_margin=0.03, compiled=compiled,
         hold_fixed_for_free_arm=fixed,
     )  # fmt: skip
-    assert tracker.compiled == (compiled and KERNELS)
+    assert tracker.compiled == compiled
     held = "left"
     n = 120
     for k, s in enumerate(np.linspace(0.0, 1.0, n)):
@@ -813,7 +813,6 @@ def test_tracker_displacement_bound_is_conservative(model):
         assert tracker.refreshes > before  # the steps add up past the margin
 
 
-@pytest.mark.skipif(not KERNELS, reason="numba is not installed")
 @pytest.mark.parametrize("fixed", [False, True])
 def test_compiled_tracker_equals_numpy_tracker(model, fixed):
     """The compiled calls give the numpy calls' rows (distances and Jacobians to

@@ -1,6 +1,7 @@
 """The local QP controller: known solutions, limits, tube, manipulability, collisions,
 cooperation, failures."""
 
+import numba  # noqa: F401  (a required dependency: the compiled paths are tested, not skipped)
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -238,7 +239,12 @@ def random_tick(rng, near_limits, held, board):
     return q, qdot_prev
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(
     seed=st.integers(0, 2**31 - 1),
     near_limits=st.booleans(),
@@ -715,7 +721,13 @@ def test_repulsion_matches_khatib_field():
 # The compiled tick against the numpy one, and the active-set solver
 # ---------------------------------------------------------------------------------------
 
-needs_kernels = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba is not installed")
+
+def test_numba_is_installed_and_the_kernels_are_compiled():
+    """numba is a required dependency: the compiled tick is the default one."""
+    assert _kernels.AVAILABLE
+    qp = BimanualQP(QPParams(), MODEL)
+    assert qp._compiled and qp._active_set and qp._tracker.compiled
+
 
 # Collision rows enough for every pair below the influence distance: the comparisons of
 # two implementations then see the same set of rows (in the trackers' defined order, by
@@ -749,7 +761,6 @@ def _tick_inputs(rng, k):
     return (q[0], q[1], qdot_prev, X, V, tube, held, X_WB0 if board else None)
 
 
-@needs_kernels
 @pytest.mark.parametrize("with_model, fixed", [(True, True), (True, False), (False, True)])
 def test_compiled_rows_equal_numpy_rows(with_model, fixed):
     """The compiled kernels build the numpy path's program (cost, rows, bounds), sigma_min
@@ -809,7 +820,6 @@ def test_compiled_rows_equal_numpy_rows(with_model, fixed):
     assert free_board_rows >= 10 or not with_model
 
 
-@needs_kernels
 def test_active_set_solver_matches_refined_osqp():
     """On random ticks the active-set solution is OSQP's refined one (to the latter's
     regularisation, which lets it violate rows by up to ~1e-8), and it satisfies the KKT
@@ -858,7 +868,6 @@ def _kkt_optimal(G, g, M, L, U, x, tol=1e-8):
     return sign_ok and np.abs(C.T @ y - grad).max() < 1e-7
 
 
-@needs_kernels
 def test_active_set_solver_on_random_qps():
     """Random strictly convex QPs with equalities, two-sided rows and bounds: the
     solution satisfies the KKT conditions; infeasible, dependent and non-convex programs
@@ -905,7 +914,6 @@ def test_active_set_solver_on_random_qps():
     assert status == _kernels.NOT_CONVEX
 
 
-@needs_kernels
 def test_active_set_failure_falls_back_to_osqp(monkeypatch):
     """When the active-set solver gives up, OSQP with the refinement solves the tick (the
     same solution)."""
@@ -923,7 +931,6 @@ def test_active_set_failure_falls_back_to_osqp(monkeypatch):
     assert qp.solve(*args).qdot == pytest.approx(r.qdot, abs=1e-14)
 
 
-@needs_kernels
 def test_compiled_repulsion_and_rotation_vectors():
     """The kernels' APF repulsion and rotation vectors against the numpy ones (outside and
     inside a box; rotations at every angle, near a half turn included)."""
@@ -945,7 +952,6 @@ def test_compiled_repulsion_and_rotation_vectors():
         np.testing.assert_allclose(v, QP._rotvec(M), rtol=0, atol=1e-13)
 
 
-@needs_kernels
 def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
     """Without numba the default parameters build the rows in numpy and solve with OSQP
     and the refinement; the ticks equal the compiled ones (to the refinement's
@@ -965,7 +971,6 @@ def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
             np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-7)
 
 
-@needs_kernels
 def test_compiled_rows_equal_numpy_rows_when_collision_rows_are_out_of_reach():
     """Along the braking of the diving tick (collision rows out of reach within the
     bounds, which ask for a fraction of what the bounds allow), the compiled and numpy

@@ -126,11 +126,6 @@ def test_regrasp_with_a_level_one_arm_hold_overloads_the_gripper(scenario):
     check fails, as the stability LP predicts (u > 1)."""
     plan = regrasp_plan()
     assert plan.segments[0].stability[0].u > 1.0
-    if not MakeSimulationDiagram(plan, scenario).controller.HasInputPort("finger_openings"):
-        pytest.skip(
-            "the QPController has no finger_openings input: its collision model takes a "
-            "released hand's fingers as closed on the board, every tick is infeasible"
-        )
     result = SimulatePlan(plan, scenario, progress=False)
     m, log = result.metrics, result.log
     assert not m["success"] and "grasp load utilisation" in m["reason"]
