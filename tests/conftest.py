@@ -4,6 +4,13 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Every property test is derandomised for the whole suite: its examples come from a fixed
+# seed (derived from the test), so a run is repeatable and no example database is used.
+# A test's own @settings override only the fields they name.
+settings.register_profile("bimanual", derandomize=True, database=None, deadline=None)
+settings.load_profile("bimanual")
 
 # Test helpers (meshcat_html) live beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))

@@ -141,7 +141,7 @@ _finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 _unit = st.floats(-1.0, 1.0, allow_nan=False)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(
     point=st.tuples(_unit, _unit, _unit),
     force=st.tuples(_finite, _finite, _finite),
