@@ -1,7 +1,5 @@
 """Stable intersections: one-arm intermediate holds and the Multi-Grasp Transition Check."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -155,7 +153,9 @@ def test_start_pose_returned_when_feasible(ctx, X0):
 
 
 @pytest.mark.parametrize("case", ["heavy", "unreachable"])
-def test_impossible_returns_none_quickly(ctx, X0, case):
+def test_impossible_returns_none(ctx, X0, case):
+    """No one-arm hold resists a 60 kg board, no seed reaches a board 3 m away: None (its
+    time: benchmarks/bench_checks.py)."""
     q = start_q(ctx, X0, (G_L, G_R))
     X = X0
     if case == "heavy":
@@ -163,9 +163,7 @@ def test_impossible_returns_none_quickly(ctx, X0, case):
     else:  # the board 3 m away: no seed is in reach
         X = X0.copy()
         X[0, 3] += 3.0
-    t = time.perf_counter()
     assert I.find_intermediate(ctx, X, "left", G_L, G_R, G_R2, q, rng=0) is None
-    assert time.perf_counter() - t < 2.0
 
 
 def test_mtc_shares_one_pose(ctx, X0):

@@ -1,7 +1,6 @@
 """The plan checker: hand-built valid plans pass, each corruption is reported."""
 
 import copy
-import time
 
 import numpy as np
 import pytest
@@ -512,8 +511,9 @@ def test_gripper_box_inversion_and_lp_fallback(builder, hold_plan, scenario):
     assert all("box" in p or "below the recomputed optimum" in p for p in report.problems)
 
 
-def test_forty_segments_fast(builder, hold_plan, scenario):
-    """A plan of 40 segments (20 carries and 20 drillings) is checked well under a second."""
+def test_forty_segments(builder, hold_plan, scenario):
+    """A plan of 40 segments (20 carries and 20 drillings) is checked, every configuration
+    and certificate of it (its time: benchmarks/bench_checks.py)."""
     ops = tuple(drill(i, [0.1 * np.cos(i), 0.08 * np.sin(i), 0.01]) for i in range(20))
     b = Builder(scenario, ops)
     G = {a: edge_grasp(b.size, *_parse(hold_plan.initial.grasp[a].id)) for a in ARMS}
@@ -525,13 +525,11 @@ def test_forty_segments_fast(builder, hold_plan, scenario):
         segments.append(b.config(X, G, q, "carry"))
         segments.append(b.config(X, G, q, "operate", [f"drill{i}"]))
     plan = b.plan(b.config(b.X0, G, b.ik(b.X0, G)), segments)
-    check(plan, scenario)  # warm up
-    t = time.perf_counter()
     report = V.validate_plan(plan, scenario, collision_model=b.model)
-    elapsed = time.perf_counter() - t
     assert report.ok, report.problems
     assert report.checked["segments"] == 40
-    assert elapsed < 1.0
+    assert report.checked["configurations"] == report.checked["collision"] == 41
+    assert report.checked["fk"] == 2 * 41 and report.checked["certificates"] == 41
 
 
 def _parse(grasp_id):
