@@ -107,7 +107,10 @@ def test_measured_grasp_loads_balance_the_board_under_the_drill(carry_and_drill)
             X_WG = X_WB @ plan.segments[-1].grasp[arm].X_BG
             R = X_WG[:3, :3]
             total = total + shift_matrix(X_WG[:3, 3], X_WB[:3, 3]) @ np.r_[R @ w_G[:3], R @ w_G[3:]]
-            assert w_G == pytest.approx(cert[arm], abs=0.5)
+            # Moments within 0.05 N m (they are 0.2-0.6 N m: a sign flip is 0.4 off) and
+            # forces within 0.25 N; measured: 0.03 N m and 0.09 N.
+            np.testing.assert_allclose(w_G[:3], cert[arm][:3], rtol=0, atol=0.05)
+            np.testing.assert_allclose(w_G[3:], cert[arm][3:], rtol=0, atol=0.25)
         residual.append(total)
     assert np.abs(residual).max() < 0.1  # [N, N m]
     assert np.abs(board[:, 4:7] - plan.segments[-1].X_WB[:3, 3]).max() < 1e-3
