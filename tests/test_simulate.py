@@ -16,7 +16,10 @@ from bimanual.cli import main
 from bimanual.core import metrics as M
 from bimanual.core.plan import Plan
 from bimanual.core.statics import gravity_wrench, shift_matrix
-from bimanual.core.tasks import BoardSpec, Operation, Task, save_task
+from bimanual.core.tasks import BoardSpec, Operation, Task, load_task, save_task
+from bimanual.core.validate import validate_plan
+from bimanual.planners import get_planner
+from bimanual.planners.ours import PlannerParams
 from bimanual.scenario import load_scenario
 from bimanual.simulate import LoadLog, MakeSimulationDiagram, SimulatePlan, hold_plan
 
@@ -229,7 +232,32 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
     assert data["planner"] == "ours" and data["plan"] is None
     assert data["execution_time_s"] is not None and data["planning_time_s"] > 0
     assert data["success"] is True, data["reason"]
-    assert Plan.load(plan_out).stats["motion_checked"] is True  # the default checks
+    # The plan it simulated is our planner's with its defaults (the motion check on) and
+    # seed 0, as the library gives it, and it passes the plan checker.
+    made = Plan.load(plan_out)
+    assert made.planner["name"] == "ours" and made.planner["seed"] == 0
+    assert made.planner["params"]["motion_check"] is PlannerParams().motion_check is True
+    expected = get_planner("ours")(load_task(task_path), seed=0)
+    assert _plan_data(made) == _plan_data(expected)
+    assert validate_plan(made).ok
+    assert data["regrasps"] == made.regrasps() == 0
+    # --no-motion-check reaches the planner: its recorded parameters say so.
+    argv += ["--no-motion-check", "--no-progress"]
+    argv[argv.index(str(out))] = str(tmp / "unchecked.json")
+    argv[argv.index(str(plan_out))] = str(tmp / "unchecked_plan.json")
+    assert main(argv) == 0
+    unchecked = Plan.load(tmp / "unchecked_plan.json")
+    assert unchecked.planner["params"]["motion_check"] is False
+    assert unchecked.stats["motion_checked"] is False
+
+
+def _plan_data(plan: Plan) -> dict:
+    """A plan's JSON without its timings and the scenario it names (the command records
+    the scenario file it was given)."""
+    d = plan.to_json()
+    d["stats"] = {k: v for k, v in d["stats"].items() if not k.endswith("_s")}
+    d.pop("scenario", None)
+    return d
 
 
 def test_simulate_command_rejects_bad_input(short_files, scenario):
