@@ -200,19 +200,22 @@ HELD_CHOICES = ((), ("left",), ("right",), BOTH)
 Q_HOLD = np.stack(hold_configuration())
 
 
-def collision_rates(p, d, J, qdot_prev, lo, hi):
-    """The rates J_d qdot [m/s] that the collision rows (d, J) ask for (module docstring
-    of bimanual.core.qp), and which rows are out of reach within the bounds lo, hi."""
-    need = np.minimum(p.collision_gain / p.dt * (p.d_safe - d), p.collision_recovery_speed)
-    if not p.collision_braking:
-        return need, np.zeros(len(d), dtype=bool)
-    a_d = np.maximum(np.abs(J) @ np.tile(p.a_max, 2), _kernels.COLL_DECEL_FLOOR)
-    gamma = p.collision_brake_fraction
-    need = np.maximum(need, -np.sqrt(2 * gamma * a_d * np.maximum(d - p.d_safe, 0.0)))
-    best = np.maximum(J * lo, J * hi).sum(axis=1)
-    out_of_reach = need > best
-    r0 = J @ np.clip(qdot_prev, lo, hi)
-    return np.where(out_of_reach, r0 + gamma * (best - r0), need), out_of_reach
+def stopping_room(p, d, J, qdot):
+    """Per collision row (signed distances d, joint gradients J): the gap to d_safe left
+    after the pair's closing speed c = -J qdot is braked to rest at the largest deceleration
+    the joints' acceleration limits give the row, a_d = sum_j |J_j| a_max_j:
+    d - d_safe - c^2 / (2 a_d) (c > 0; else d - d_safe). Negative: it cannot stop before
+    d_safe."""
+    c = np.maximum(-(J @ qdot), 0.0)
+    a_d = np.abs(J) @ np.tile(p.a_max, 2)
+    stop = np.divide(c * c, 2.0 * a_d, out=np.zeros_like(c), where=c > 0)
+    return d - p.d_safe - stop
+
+
+def too_fast(p, d, J, qdot_prev):
+    """Rows outside d_safe whose pair closes faster at qdot_prev than it can stop before
+    d_safe (stopping_room < 0): the arm arrived too fast."""
+    return (d >= p.d_safe) & (stopping_room(p, d, J, qdot_prev) < 0.0)
 
 
 def random_tick(rng, near_limits, held, board):
@@ -295,10 +298,17 @@ def test_every_limit_holds_on_random_inputs(seed, near_limits, held, board):
         q[0], q[1], X_WB, held, influence_distance=p.influence_distance,
         num_constraints=p.num_collision_rows, hold_fixed_for_free_arm=p.hold_fixed_for_free_arm,
     )  # fmt: skip
+    # Each pair outside d_safe stays outside it after the tick and can still be braked to
+    # rest before it (at the acceleration limits); each pair inside it separates. Or else
+    # (the arm came in too fast, or cannot separate within its bounds) it closes no
+    # faster than before the tick: it brakes.
     d_next = d + J @ qdot * p.dt
-    need, out_of_reach = collision_rates(p, d, J, qdot_prev, qp._lo[:14], qp._hi[:14])
-    assert np.all(d_next >= d + need * p.dt - tol * p.dt)
-    assert np.all(d_next[(d >= p.d_safe) & ~out_of_reach] >= p.d_safe - tol * p.dt)
+    closing, closing_prev = -(J @ qdot), -(J @ qdot_prev)
+    brakes = closing <= closing_prev + tol
+    outside = d >= p.d_safe
+    safe = (d_next >= p.d_safe - tol * p.dt) & (stopping_room(p, d, J, qdot) >= -tol * p.dt)
+    assert np.all(safe[outside] | brakes[outside])
+    assert np.all((closing < 0.0)[~outside] | brakes[~outside])
     # Cooperation: the two TCP twists of one rigid body.
     if held == BOTH:
         JL, JR = world_jacobian("left", q[0]), world_jacobian("right", q[1])
@@ -525,6 +535,41 @@ def test_collision_braking_slows_a_fast_approach_in_time():
             assert failed > 0
 
 
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_driven_at_full_speed_into_its_limit_stops_before_it(joint):
+    """The left TCP's desired pose runs away (3 rad/s) along a motion of one joint that
+    ends 0.6 rad beyond its buffered limit (each side in turn), the state following the
+    command. At every tick the commanded velocity is one the arm can brake to rest before
+    the buffered limit at its acceleration limit (v^2 / (2 a_max) <= distance), the joint
+    never passes it, and it gets there at speed and stops on it. Before: the damper's
+    braking bound was the continuous sqrt(2 a_max x), which overshoots by the step taken
+    before the braking (up to 6.5 mrad here)."""
+    qL, qR = hold_configuration()
+    p = QPParams()
+    a_max = p.a_max[joint]
+    for side in (1.0, -1.0):
+        limit = Q_MAX[joint] - p.joint_margin if side > 0 else Q_MIN[joint] + p.joint_margin
+        q0 = qL.copy()
+        q0[joint] = limit - side * 0.6
+
+        def goal(k, q0=q0, side=side):
+            q = q0.copy()
+            q[joint] += side * min(0.03 * k, 1.2)
+            return {"left": tcp_pose("left", q), "right": tcp_pose("right", qR)}
+
+        distance = []
+
+        def record(q, limit=limit, side=side, distance=distance):
+            distance.append(side * (limit - q[0, joint]))
+
+        _, results = rollout(free_qp(), (q0, qR), goal, 150, check=record)
+        speed = np.array([side * r.qdot[joint] for r in results])  # toward the limit
+        x = np.r_[0.6, distance[:-1]]  # the distance when each command was given
+        assert np.all(np.asarray(distance) >= -1e-12)
+        assert np.all(np.maximum(speed, 0.0) ** 2 / (2.0 * a_max) <= x + 1e-12)
+        assert speed.max() > 0.8 and distance[-1] < 1e-3  # not vacuous: it came in fast
+
+
 def test_cooperative_constraint_keeps_the_grasps_rigid():
     """Both arms hold: desired poses that pull the TCPs apart move them as one rigid body
     (relative pose kept to 1e-4 m / rad); with one holder they drift apart."""
@@ -642,30 +687,46 @@ def test_failure_holds_with_a_reason(solver):
 
 
 def test_collision_rows_out_of_reach_brake_instead_of_failing():
-    """The diving tick of the failure test with the default collision_braking: the rows
-    the arm cannot meet within its bounds ask for the fraction gamma of the largest change
-    of their rate the bounds allow, the tick is solved exactly, and braking tick after
-    tick the hand stops short of the obstacle and backs out past d_safe."""
-    q_near, qR, qdot_prev, X = _diving_tick()
-    tube, V = [(0.02, 0.01)] * 2, np.zeros((2, 6))
+    """The diving tick of the failure test with the default collision_braking: the pairs
+    closing faster than they can stop before d_safe cannot meet their rows within the
+    joint bounds, and the tick is solved exactly all the same. With the desired pose still
+    diving at 0.5 m/s (the tracking pulls the hand on down), the rows alone brake it: each
+    tick the closing speed of every such pair falls by at least gamma = 0.5 of what the
+    acceleration limits can take off it in a tick (sum_j |J_j| a_max_j dt). Held at the
+    pose of the first tick instead, the hand stops short of the obstacle and backs out
+    past d_safe."""
+    q_near, qR, qdot_prev, X_near = _diving_tick()
+    tube = [(0.02, 0.01)] * 2
     qp = BimanualQP(QPParams(), MODEL)
     p = qp.params
-    r = qp.solve(q_near, qR, qdot_prev, X, V, tube)
-    assert r.ok and r.refined, r.reason
-    d, J = MODEL.distance_constraints(
-        q_near, qR, influence_distance=p.influence_distance, num_constraints=p.num_collision_rows
-    )
-    lo, hi = qp._lo[:14], qp._hi[:14]
-    need, out_of_reach = collision_rates(p, d, J, qdot_prev, lo, hi)
-    assert out_of_reach.sum() >= 2  # several rows: each at its own best would conflict
-    rate = J @ r.qdot
-    assert np.all(rate >= need - 1e-9)
-    best = np.maximum(J * lo, J * hi).sum(axis=1)
-    assert np.all(need[out_of_reach] < best[out_of_reach])
-    assert np.all(rate[out_of_reach] > (J @ qdot_prev)[out_of_reach] + 0.01)  # it brakes
+
+    def rows(q):
+        return MODEL.distance_constraints(
+            *q, influence_distance=p.influence_distance, num_constraints=p.num_collision_rows
+        )
+
+    d, J = rows((q_near, qR))
+    assert too_fast(p, d, J, qdot_prev).sum() >= 2  # several: each at its best would conflict
+    V_dive = np.array([[0, 0, 0, 0, 0, -0.5], np.zeros(6)])
+    q, qdot, braked = np.array([q_near, qR]), qdot_prev, 0
+    for k in range(4):
+        X = {a: X_near[a].copy() for a in ARMS}
+        X["left"][2, 3] -= 0.5 * p.dt * k
+        r = qp.solve(q[0], q[1], qdot, X, V_dive, tube)
+        assert r.ok and r.refined, r.reason
+        d, J = rows(q)
+        fast = too_fast(p, d, J, qdot)
+        most = np.abs(J) @ np.tile(p.a_max, 2) * p.dt  # [m/s] per tick
+        assert np.all((J @ (r.qdot - qdot))[fast] >= 0.5 * most[fast] - 1e-9)
+        braked += int(fast.sum())
+        qdot = r.qdot
+        q = q + qdot.reshape(2, 7) * p.dt
+    assert braked >= 8
+    qp.reset()
     q, qdot, gaps = np.array([q_near, qR]), qdot_prev, []
+    V = np.zeros((2, 6))
     for _ in range(50):
-        r = qp.solve(q[0], q[1], qdot, X, V, tube)
+        r = qp.solve(q[0], q[1], qdot, X_near, V, tube)
         assert r.ok, r.reason
         qdot = r.qdot
         q = q + qdot.reshape(2, 7) * p.dt
@@ -972,15 +1033,15 @@ def test_without_numba_the_numpy_path_gives_the_same_ticks(monkeypatch):
 
 
 def test_compiled_rows_equal_numpy_rows_when_collision_rows_are_out_of_reach():
-    """Along the braking of the diving tick (collision rows out of reach within the
-    bounds, which ask for a fraction of what the bounds allow), the compiled and numpy
-    programs and solutions agree."""
+    """Along the braking of the diving tick (pairs closing faster than they can stop
+    before d_safe: their rows are out of reach within the bounds and ask for a fraction
+    of what the bounds allow), the compiled and numpy programs and solutions agree."""
     q_near, qR, qdot_prev, X = _diving_tick()
     tube, V = [(0.02, 0.01)] * 2, np.zeros((2, 6))
     fast, slow = (
         BimanualQP(QPParams(compiled=c, num_collision_rows=ALL_ROWS), MODEL) for c in (True, False)
     )
-    q, qdot, replaced = np.array([q_near, qR]), qdot_prev, 0
+    q, qdot, arrived_too_fast = np.array([q_near, qR]), qdot_prev, 0
     for _ in range(10):
         a, b = fast.solve(q[0], q[1], qdot, X, V, tube), slow.solve(q[0], q[1], qdot, X, V, tube)
         assert a.ok and b.ok, (a.reason, b.reason)
@@ -990,12 +1051,7 @@ def test_compiled_rows_equal_numpy_rows_when_collision_rows_are_out_of_reach():
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
         np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
         d, J = MODEL.distance_constraints(*q, num_constraints=fast.params.num_collision_rows)
-        need, out_of_reach = collision_rates(fast.params, d, J, qdot, fast._lo[:14], fast._hi[:14])
-        # distance_constraints orders its rows by distance, the QP's tracker by body pair.
-        np.testing.assert_allclose(
-            np.sort(fast._L[fast._row_coll]), np.sort(need), rtol=0, atol=1e-12
-        )
-        replaced += int(out_of_reach.sum())
+        arrived_too_fast += int(too_fast(fast.params, d, J, qdot).sum())
         qdot = a.qdot
         q = q + qdot.reshape(2, 7) * fast.params.dt
-    assert replaced >= 5
+    assert arrived_too_fast >= 5  # the rows of pairs closing too fast to stop were compared

@@ -675,12 +675,13 @@ def qp_rows(
             lo_va = hi_va = edge
         x_lo = q[j] - lim[0, j]
         x_hi = lim[1, j] - q[j]
+        # braking at a_max tick by tick stops within x: v^2 / (2 a) + v dt <= x
         room_lo = xi_dt * x_lo
         if x_lo >= 0.0:
-            room_lo = min(room_lo, math.sqrt(lim[4, j] * x_lo))
+            room_lo = min(room_lo, math.sqrt(a_dt * a_dt + lim[4, j] * x_lo) - a_dt)
         room_hi = xi_dt * x_hi
         if x_hi >= 0.0:
-            room_hi = min(room_hi, math.sqrt(lim[4, j] * x_hi))
+            room_hi = min(room_hi, math.sqrt(a_dt * a_dt + lim[4, j] * x_hi) - a_dt)
         lo = min(max(lo_va, -room_lo), hi_va)
         L[m + j] = lo
         U[m + j] = max(min(hi_va, room_hi), lo)

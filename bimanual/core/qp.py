@@ -54,8 +54,11 @@ Constraints (Eq. 22)
   so the next pose is within the radius; six half-widths (the ProMP's per-axis tube,
   :mod:`bimanual.core.promp`) are used as they are.
 - Joint positions, as a velocity damper: with x = q - (q_min + margin) the distance to the
-  buffered lower limit, ``qdot >= -min(xi x / dt, sqrt(2 a_max x))`` (the step shrinks the
-  distance by at most the fraction xi, and never faster than the arm can brake), and
+  buffered lower limit, ``qdot >= -min(xi x / dt, sqrt((a_max dt)^2 + 2 a_max x) - a_max dt)``
+  (the step shrinks the distance by at most the fraction xi, and never faster than the
+  arm can brake, tick by tick: ``v^2 / (2 a_max) + v dt <= x``, the braking distance plus
+  the step taken before the braking starts; the continuous ``sqrt(2 a_max x)`` let a
+  joint driven at full speed pass the buffered limit by up to 6.5 mrad), and
   ``qdot >= -xi x / dt > 0`` (back out) when x < 0; likewise at the upper limit.
 - Velocities ``|qdot| <= v_max`` and accelerations ``|qdot - qdot_prev| <= a_max dt``.
   Where the damper contradicts these, the velocity and acceleration limits win (the arm
@@ -645,6 +648,7 @@ class BimanualQP:
         self._v_max = np.tile(p.v_max, 2)
         self._a_dt = np.tile(p.a_max, 2) * p.dt
         self._two_a2 = 2.0 * np.tile(p.a_max, 4)
+        self._a_dt2 = np.tile(p.a_max, 4) * p.dt
         self._W = np.array([p.w_rot] * 3 + [1.0] * 3)
         size = n + self.num_rows + n  # variables, then at most every row and bound
         self._kkt = np.zeros((size, size))
@@ -1090,7 +1094,11 @@ class BimanualQP:
         xi_dt = p.joint_damper_gain / p.dt
         x = np.concatenate((q - self._lim_lo, self._lim_hi - q))  # distances to the limits
         step = xi_dt * x
-        brake = np.sqrt(self._two_a2 * np.maximum(x, 0.0))
+        # The fastest approach that braking at a_max, tick by tick, stops within x:
+        # v^2 / (2 a) + v dt <= x (the continuous v^2 / (2 a) <= x overshoots by up to
+        # v dt / 2: the step taken at v before the braking starts).
+        a_dt = self._a_dt2
+        brake = np.sqrt(a_dt * a_dt + self._two_a2 * np.maximum(x, 0.0)) - a_dt
         room = np.where(x >= 0.0, np.minimum(step, brake), step)  # allowed motion toward it
         lo = np.minimum(np.maximum(lo_va, -room[:14]), hi_va)
         self._lo[:14] = lo
