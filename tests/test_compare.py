@@ -142,6 +142,7 @@ def read_csv(path):
 
 def test_files_agree_run_by_run(planned):
     planners, out, result = planned
+    assert planners[0] == "ours"  # the planner under test is among them
     assert result.complete and result.ran == 2 * len(planners) and result.skipped == 0
     rows = read_csv(out / "results.csv")
     assert [(r["planner"], int(r["instance"])) for r in rows] == [
@@ -155,13 +156,12 @@ def test_files_agree_run_by_run(planned):
         assert record["task_seed"] == 3 + int(row["instance"]) == int(row["task_seed"])
         assert row["status"] == record["status"]
         assert row["simulate"] == "False" and row["execution_time_s"] == ""
-        if record["status"] != "ok":
-            assert row["reason"] == record["reason"] and record["reason"]
-            continue
+        # Every planner here plans both one-hole instances (measured: ours and the
+        # ablation do, deterministically): a run that did not is a failure of the test.
+        assert record["status"] == "ok", (row["planner"], record["reason"])
+        assert record["plan"] is not None and record["plan"]["valid"], record["plan"]
         assert int(row["plan.regrasps"]) == record["plan"]["regrasps"]
-        assert row["success"] == str(record["plan"]["valid"])
-        if row["planner"] == "ours":
-            assert record["plan"]["valid"], record["plan"]["problems"]
+        assert row["success"] == "True" and row["reason"] == ""
         # The saved plan is the instance's task, and its numbers are the record's.
         plan = Plan.load(run_path(out, row["planner"], int(row["instance"]), ".plan.json"))
         assert plan.task == generate_task("drilling", record["task_seed"], **ONE_HOLE)
