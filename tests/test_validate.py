@@ -535,3 +535,486 @@ def test_forty_segments(builder, hold_plan, scenario):
 def _parse(grasp_id):
     edge, s, flip = grasp_id.split("/")
     return edge, float(s), flip
+
+
+# ---------------------------------------------------------------------------------------
+# Every check, one corruption each
+# ---------------------------------------------------------------------------------------
+#
+# Each check of the checker (each ``self.problem(...)`` call in bimanual/core/validate.py)
+# has an entry below: a valid plan, corrupted in one way, must get that check's message at
+# the configuration it names. test_every_check_has_a_corruption keeps the list complete.
+
+
+def _continuous_ik(builder, arm, X_WG, q_start):
+    """Joint positions (K, 7) of ``arm`` along TCP poses X_WG (K, 4, 4), from q_start:
+    Newton steps on the pseudo-inverse of the Jacobian from each sample's joints to the
+    next pose (small steps: a continuous joint path, each sample on its pose to 1e-9)."""
+    from scipy.spatial.transform import Rotation
+
+    X_BaseW = np.linalg.inv(builder.model.X_WBase[arm])
+    out = [np.array(q_start, float)]
+    for X in X_WG[1:]:
+        X_target = X_BaseW @ X
+        q = out[-1].copy()
+        for _ in range(20):
+            X_q = K.forward_kinematics(q)
+            err = np.r_[
+                Rotation.from_matrix(X_target[:3, :3] @ X_q[:3, :3].T).as_rotvec(),
+                X_target[:3, 3] - X_q[:3, 3],
+            ]
+            if np.abs(err).max() < 1e-12:
+                break
+            q = q + np.linalg.pinv(K.geometric_jacobian(q)) @ err
+        assert np.abs(err).max() < 1e-9
+        out.append(q)
+    return np.array(out)
+
+
+PATH_S = np.linspace(0.0, 1.0, 51)  # 51 samples, 20 ms apart over the 1 s motions
+
+
+@pytest.fixture(scope="module")
+def carry_path_plan(builder, hold_plan):
+    """hold_plan with a joint path on its carry (segment 1): both arms by IK along the
+    board's straight motion; the carry and the drilling after it end at its last sample."""
+    b = builder
+    plan = copy.deepcopy(hold_plan)
+    prev, X1 = plan.segments[0], plan.segments[1].X_WB
+    G = {a: _edge(b, prev.grasp[a].id) for a in ARMS}
+    X_WB = [shifted(prev.X_WB, s * (X1[:3, 3] - prev.X_WB[:3, 3])) for s in PATH_S]
+    Q = {a: _continuous_ik(b, a, [X @ G[a].X_BG for X in X_WB], prev.q[a]) for a in ARMS}
+    q_end = {a: Q[a][-1] for a in ARMS}
+    carry = b.config(X1, G, q_end, "carry")
+    carry.path = {"t": PATH_S * carry.duration_s, "q_left": Q["left"], "q_right": Q["right"]}
+    plan.segments[1] = carry
+    plan.segments[2] = b.config(X1, G, q_end, "operate", ["drill1", "drill2"])
+    return plan
+
+
+def _retreat_path(builder, release, offsets):
+    """The right arm's joints from its released grasp (segment ``release``) along its
+    approach axis z_G by offsets (K,) [m] (negative: backing off), the left arm still."""
+    X_WG0 = release.X_WB @ _edge(builder, "+y/-0.120/a").X_BG
+    poses = []
+    for dz in offsets:
+        X = X_WG0.copy()
+        X[:3, 3] += dz * X_WG0[:3, 2]
+        poses.append(X)
+    q_right = _continuous_ik(builder, "right", poses, release.q["right"])
+    q_left = np.repeat(np.asarray(release.q["left"], float)[None], len(offsets), axis=0)
+    return {"t": PATH_S.copy(), "q_left": q_left, "q_right": q_right}
+
+
+@pytest.fixture(scope="module")
+def reach_path_plan(builder, regrasp_plan):
+    """regrasp_plan with a parking reach after its release (segment 5): the free right
+    hand backs off its released grasp 8 cm along its approach axis in 1 s, along a joint
+    path; then the reach to the new grasp (segment 6) and the rest as before."""
+    plan = copy.deepcopy(regrasp_plan)
+    release = plan.segments[4]
+    path = _retreat_path(builder, release, -0.08 * PATH_S)
+    q = {"left": np.array(release.q["left"]), "right": path["q_right"][-1]}
+    reach = _parking_reach(builder, release, "right", q["right"])
+    reach.duration_s, reach.path = 1.0, path
+    plan.segments.insert(5, reach)
+    return plan
+
+
+def test_plans_with_joint_paths_pass(scenario, carry_path_plan, reach_path_plan):
+    for plan in (carry_path_plan, reach_path_plan):
+        report = check(plan, scenario)
+        assert report.ok, report.problems
+        assert report.checked["paths"] == 1 and report.checked["path_samples"] == 51
+    assert [s.kind for s in reach_path_plan.segments[4:8]] == ["release", "reach", "reach", "grasp"]
+
+
+def _utilisations(plan, cert):
+    """(box, torque) utilisation of a certificate's recorded wrenches and torques."""
+    box = max(float(np.max(np.maximum(w / plan.w_max, w / plan.w_min)))
+              for w in cert.w_G.values() if w is not None)  # fmt: skip
+    tau = max(float(np.max(np.abs(t) / plan.tau_max)) for t in cert.tau.values() if t is not None)
+    return box, tau
+
+
+def _box_above_u(plans):
+    """The plan's wrench box halved (a smaller box than the gripper's is allowed): the
+    recorded wrenches use more of it than their u, the torques do not, so only the box
+    check (and the optimum's) can see it. (The optimum uses box and torques alike: no u
+    lies between the two utilisations.)"""
+    p = plans["hold"]
+    box, tau = _utilisations(p, p.segments[1].stability[0])
+    assert box == pytest.approx(tau, rel=1e-6)
+    p.w_min, p.w_max = 0.5 * p.w_min, 0.5 * p.w_max
+    return p
+
+
+def _torque_above_u(plans):
+    """The plan's torque limits lowered so that the carry's recorded torques use more of
+    them than its u, its wrenches unchanged: only the torque check (and the optimum's)
+    can see it (a smaller tau_max than the Panda's is allowed)."""
+    p = plans["hold"]
+    p.tau_max = 0.5 * p.tau_max
+    return p
+
+
+def _set(obj, **fields):
+    for k, v in fields.items():
+        setattr(obj, k, v)
+
+
+def _shift(p, k, dp=(0.0, 0.0, 0.001)):
+    p.segments[k].X_WB = shifted(p.segments[k].X_WB, dp)
+    return p
+
+
+def _nudge(array, index, by):
+    array = np.array(array, dtype=float)
+    array[index] += by
+    return array
+
+
+def _into_board_reach(plans):
+    """The parking reach's hand goes 4-5 cm into the board before it backs off."""
+    p, b = plans["reach_path"], plans["builder"]
+    offsets = -0.08 * PATH_S + 0.12 * np.sin(np.pi * PATH_S)
+    p.segments[5].path = _retreat_path(b, p.segments[4], offsets)
+    p.segments[5].q["right"] = p.segments[5].path["q_right"][-1]  # at the same pose
+    return p
+
+
+def _wrong_ops(p, k, ops):
+    p.segments[k].operations = ops
+    return p
+
+
+def _replace_grasp(p, k, arm, grasp):
+    p.segments[k].grasp[arm] = grasp
+    return p
+
+
+def _carry_onto_obstacle(plans):
+    b, p = plans["builder"], plans["hold"]
+    c = p.segments[1]
+    G = {a: _edge(b, c.grasp[a].id) for a in ARMS}
+    X = shifted(b.X0, [0.1, 0.0, -0.22])  # bottom face at z = 0.07, the obstacle's top 0.12
+    q = b.ik(X, G, c.q)
+    p.segments[1] = b.config(X, G, q, "carry")
+    p.segments[2] = b.config(X, G, q, "operate", ["drill1", "drill2"])
+    return p
+
+
+def _release_both(p):
+    p.segments[4].grasp["left"] = None
+    p.segments[4].stability = []
+    return p
+
+
+def _carry_unheld(p):
+    _release_both(p)
+    p.segments[5].kind = "carry"
+    return p
+
+
+def _never_done(p):
+    _set(p.segments[2], operations=["drill1"], stability=p.segments[2].stability[:1],
+         duration_s=4.0)  # fmt: skip
+    return p
+
+
+def _out_of_order(p):
+    p.segments[2].operations.reverse()
+    p.segments[2].stability.reverse()
+    return p
+
+
+def _path(p, k, key, fn):
+    p.segments[k].path[key] = fn(np.array(p.segments[k].path[key], float))
+    return p
+
+
+def _swap_times(t):
+    t[[10, 11]] = t[[11, 10]]
+    return t
+
+
+def _faster(p, k, factor):
+    p.segments[k].path["t"] = p.segments[k].path["t"] / factor
+    p.segments[k].duration_s /= factor
+    return p
+
+
+# name: (the check's text in validate.py, the plan corrupted (plans -> plan), where, what
+# its message says). Plans: "hold", "regrasp", "carry_path" (segment 1 has a path),
+# "reach_path" (segment 5, a parking reach, has a path), fresh copies for each entry.
+CHECKS = {
+    "tau_max above the Panda's": (
+        "exceeds the Panda's", lambda P: _set(P["hold"], tau_max=P["hold"].tau_max * 1.5)
+        or P["hold"], "plan", "tau_max"),
+    "box not around 0": (
+        "the gripper box must satisfy w_min < 0 < w_max",
+        lambda P: _set(P["hold"], w_min=_nudge(P["hold"].w_min, 0, 5.0)) or P["hold"], "plan",
+        "w_min < 0 < w_max"),
+    "box above the gripper's": (
+        "the gripper box exceeds the scenario's gripper",
+        lambda P: _set(P["hold"], w_max=P["hold"].w_max * 2.0) or P["hold"], "plan",
+        "(up to 2 times)"),
+    "base pose": (
+        "differs from the scenario's base pose",
+        lambda P: _set(P["hold"], X_WBase={**P["hold"].X_WBase, "right": shifted(
+            P["hold"].X_WBase["right"], [0.01, 0, 0])}) or P["hold"], "plan", "X_WBase.right"),
+    "a carry doing operations": (
+        "segment does operations", lambda P: _wrong_ops(P["hold"], 1, ["drill1"]),
+        "segment 1 (carry)", "a carry segment does operations ['drill1']"),
+    "an operate without operations": (
+        "an operate segment without operations", lambda P: _wrong_ops(P["hold"], 0, []),
+        "segment 0 (operate)", "without operations"),
+    "unknown operation": (
+        "(not in the task)", lambda P: _wrong_ops(P["hold"], 0, ["drill9"]),
+        "segment 0 (operate)", "unknown operation 'drill9'"),
+    "operate duration": (
+        "is not its operations'",
+        lambda P: _set(P["hold"].segments[0], duration_s=5.0) or P["hold"],
+        "segment 0 (operate)", "duration_s 5.0 is not its operations' 4.0 s"),
+    "operation twice": (
+        "is done more than once",
+        lambda P: _wrong_ops(P["hold"], 2, ["drill0", "drill1", "drill2"]),
+        "segment 2 (operate)", "'drill0' is done more than once (also in segment 0)"),
+    "operation never done": (
+        "is never done", lambda P: _never_done(P["hold"]), "plan", "'drill2' is never done"),
+    "operations out of order": (
+        "operations out of order", lambda P: _out_of_order(P["hold"]), "segment 2 (operate)",
+        "'drill2' is done where"),
+    "operate moving the board": (
+        "(operate keeps the configuration)", lambda P: _shift(P["hold"], 0),
+        "segment 0 (operate)", "board pose changed"),
+    "carry changing a grasp": (
+        "(carry keeps the grasps)", lambda P: _replace_grasp(P["hold"], 1, "left", ArmGrasp(
+            "+x/+0.050/a", _edge(P["builder"], "+x/+0.050/a").X_BG)) or P["hold"],
+        "segment 1 (carry)", "left grasp changed from +x/+0.000/a to +x/+0.050/a"),
+    "carry of an unheld board": (
+        "carry with no arm holding the board", lambda P: _carry_unheld(P["regrasp"]),
+        "segment 5 (carry)", "carry with no arm holding"),
+    "release of both grasps": (
+        "exactly one arm must {verb}", lambda P: _release_both(P["regrasp"]),
+        "segment 4 (release)", "exactly one arm must let go"),
+    "grasp taking nothing": (
+        "exactly one arm must {verb}",
+        lambda P: _replace_grasp(P["regrasp"], 6, "right", None) or P["regrasp"],
+        "segment 6 (grasp)", "exactly one arm must take a grasp"),
+    "board moving in a release": (
+        "board pose changed during a {s.kind}", lambda P: _shift(P["regrasp"], 4),
+        "segment 4 (release)", "board pose changed during a release"),
+    "board moving in a grasp": (
+        "board pose changed during a {s.kind}", lambda P: _shift(P["regrasp"], 6),
+        "segment 6 (grasp)", "board pose changed during a grasp"),
+    "joints moving in a release": (
+        "q changed during a {s.kind}",
+        lambda P: _set(P["regrasp"].segments[4], q={**P["regrasp"].segments[4].q, "right":
+            _nudge(P["regrasp"].segments[4].q["right"], 0, 0.01)}) or P["regrasp"],
+        "segment 4 (release)", "right q changed during a release"),
+    "joints moving in a grasp": (
+        "q changed during a {s.kind}",
+        lambda P: _set(P["regrasp"].segments[6], q={**P["regrasp"].segments[6].q, "left":
+            _nudge(P["regrasp"].segments[6].q["left"], 0, 0.01)}) or P["regrasp"],
+        "segment 6 (grasp)", "left q changed during a grasp"),
+    "board moving in a reach": (
+        "board pose changed during a reach", lambda P: _shift(P["regrasp"], 5),
+        "segment 5 (reach)", "board pose changed during a reach"),
+    "grasp changing in a reach": (
+        "grasp changed during a reach", lambda P: _replace_grasp(
+            P["regrasp"], 5, "right", P["regrasp"].segments[6].grasp["right"]) or P["regrasp"],
+        "segment 5 (reach)", "right grasp changed during a reach"),
+    "holder moving in a reach": (
+        "holds the board but its q changed during a reach",
+        lambda P: _set(P["regrasp"].segments[5], q={**P["regrasp"].segments[5].q, "left":
+            P["regrasp"].segments[5].q["left"] + 0.01}) or P["regrasp"],
+        "segment 5 (reach)", "left holds the board but its q changed"),
+    "reach with both arms holding": (
+        "reach with both arms holding the board", lambda P: _replace_grasp(
+            P["regrasp"], 5, "right", P["regrasp"].segments[6].grasp["right"]) or P["regrasp"],
+        "segment 5 (reach)", "reach with both arms holding"),
+    "board not held": (
+        "the board is not held by any arm", lambda P: _release_both(P["regrasp"]),
+        "segment 4 (release)", "not held by any arm"),
+    "joint limit": (
+        "is beyond its limit", lambda P: _set(P["regrasp"].segments[5], q={
+            **P["regrasp"].segments[5].q, "right": _nudge(P["regrasp"].segments[5].q["right"],
+                                                          0, Q_MAX[0] + 0.05 -
+                                                          P["regrasp"].segments[5].q["right"][0])})
+        or P["regrasp"], "segment 5 (reach)", "right joint 1 at 2.9473 rad is beyond"),
+    "X_BG not the same for one grasp": (
+        "X_BG differs from elsewhere in the plan",
+        lambda P: _set(P["hold"].segments[1].grasp["left"],
+                       X_BG=shifted(P["hold"].segments[1].grasp["left"].X_BG, [0.0, 0.01, 0.0]))
+        or P["hold"], "segment 1 (carry)", "left grasp +x/+0.000/a: X_BG differs"),
+    "grasp id off the board": (
+        "names no grasp on the board",
+        lambda P: _set(P["hold"].initial.grasp["left"], id="+x/0.900/a") or P["hold"],
+        "initial", "left grasp +x/0.900/a names no grasp on the board: s = 0.9 m is beyond"),
+    "grasp id naming no edge grasp": (
+        "names no edge grasp", lambda P: _set(P["hold"].initial.grasp["left"], id="my grasp")
+        or P["hold"], "initial", "left grasp 'my grasp' names no edge grasp"),
+    "X_BG not its id's": (
+        "X_BG is not the grasp its id names",
+        lambda P: _set(P["hold"].initial.grasp["left"],
+                       X_BG=shifted(P["hold"].initial.grasp["left"].X_BG, [-0.01, 0.0, 0.0]))
+        or P["hold"], "initial", "left grasp +x/+0.000/a: X_BG is not the grasp its id names"),
+    "TCP off its grasp": (
+        "(forward kinematics of q against X_WB X_BG)", lambda P: _shift(P["hold"], 1,
+                                                                         (0.0, 0.0, 0.005)),
+        "segment 1 (carry)", "TCP is 5.00 mm"),
+    "collision": (
+        "collision: {', '.join(pairs)}", _carry_onto_obstacle, "segment 1 (carry)",
+        "board_obstacle"),
+    "path on an operate": (
+        "has a joint path (only carry and reach may)",
+        lambda P: _set(P["carry_path"].segments[2], path=copy.deepcopy(
+            P["carry_path"].segments[1].path)) or P["carry_path"], "segment 2 (operate)",
+        "has a joint path (only carry and reach may)"),
+    "path starting late": (
+        "the path starts at t = ",
+        lambda P: _path(P["carry_path"], 1, "t", lambda t: t + 0.1),
+        "segment 1 (carry)", "the path starts at t = 0.1 s, not 0"),
+    "path times not increasing": (
+        "the path's times are not strictly increasing",
+        lambda P: _path(P["carry_path"], 1, "t", _swap_times), "segment 1 (carry)",
+        "not strictly increasing"),
+    "path ending before the segment": (
+        "but the segment lasts",
+        lambda P: _set(P["carry_path"].segments[1], duration_s=1.5) or P["carry_path"],
+        "segment 1 (carry)", "the path ends at t = 1 s but the segment lasts 1.5 s"),
+    "path not starting at the previous joints": (
+        "joints are not the previous configuration's",
+        lambda P: _path(P["carry_path"], 1, "q_left", lambda q: _nudge(q, (0, 2), 0.01)),
+        "segment 1 (carry)", "the path's first left joints"),
+    "path not ending at the segment's joints": (
+        "joints are not this segment's",
+        lambda P: _path(P["carry_path"], 1, "q_right", lambda q: _nudge(q, (-1, 2), 0.01)),
+        "segment 1 (carry)", "the path's last right joints"),
+    "holder moving along a reach's path": (
+        "but moves {moved:.4g} rad along",
+        lambda P: _path(P["reach_path"], 5, "q_left", lambda q: _nudge(q, (25, 3), 0.01)),
+        "segment 5 (reach)", "the left arm holds the board but moves 0.01 rad along"),
+    "path beyond the joint limits": (
+        "joints beyond their limits at",
+        lambda P: _path(P["reach_path"], 5, "q_right", lambda q: _nudge(
+            q, (slice(20, 31), 6), Q_MAX[6] + 0.01 - q[20:31, 6])), "segment 5 (reach)",
+        "right joints beyond their limits at 11 path sample(s)"),
+    "collision along a path": (
+        "collision at {len(bad)} path sample(s)", _into_board_reach, "segment 5 (reach)",
+        "right_board"),
+    "path too fast": (
+        "joint velocity at", lambda P: _faster(P["carry_path"], 1, 20.0), "segment 1 (carry)",
+        "of its limit"),
+    "path accelerating too hard": (
+        "joint acceleration at",
+        lambda P: _path(P["reach_path"], 5, "q_right", lambda q: _nudge(q, (25, 0), 0.02)),
+        "segment 5 (reach)", "right joint acceleration at"),
+    "second holder leaving its grasp along a carry": (
+        "TCP leaves its grasp along the carry's path",
+        lambda P: _path(P["carry_path"], 1, "q_right", lambda q: _nudge(q, (25, 0), 0.01)),
+        "segment 1 (carry)", "the right TCP leaves its grasp"),
+    "certificates for the wrong operations": (
+        "certificates are for operations",
+        lambda P: _set(P["hold"].segments[1], stability=[]) or P["hold"], "segment 1 (carry)",
+        "certificates are for operations [], expected [None]"),
+    "certificate for an unknown operation": (
+        "certificate for unknown operation",
+        lambda P: _set(P["hold"].segments[1].stability[0], operation="drill9") or P["hold"],
+        "segment 1 (carry)", "certificate for unknown operation 'drill9'"),
+    "unstable certificate": (
+        "unstable, u = ", lambda P: _set(P["hold"].segments[1].stability[0], u=1.5)
+        or P["hold"], "segment 1 (carry)", "certificate gravity: unstable, u = 1.5000 > 1.0"),
+    "certificate for other arms": (
+        "must be given exactly for the holding",
+        lambda P: _set(P["hold"].segments[2].stability[0],
+                       w_G={**P["hold"].segments[2].stability[0].w_G, "right": None})
+        or P["hold"], "segment 2 (operate)", "exactly for the holding arms"),
+    "wrenches not balancing": (
+        "the wrenches do not balance the board",
+        lambda P: _set(P["hold"].segments[2].stability[1], w_G={
+            **P["hold"].segments[2].stability[1].w_G,
+            "left": P["hold"].segments[2].stability[1].w_G["left"] * 1.1}) or P["hold"],
+        "segment 2 (operate)", "certificate drill2: the wrenches do not balance"),
+    "box above the recorded u": (
+        "a gripper wrench uses", _box_above_u, "segment 1 (carry)",
+        "a gripper wrench uses"),
+    "torques not g + J^T w": (
+        "recorded joint torques differ from g(q) + J^T w",
+        lambda P: _set(P["hold"].initial.stability[0], tau={
+            **P["hold"].initial.stability[0].tau,
+            "right": _nudge(P["hold"].initial.stability[0].tau["right"], 3, 0.01)})
+        or P["hold"], "initial", "differ from g(q) + J^T w by 0.01 N m"),
+    "torques above the recorded u": (
+        "a joint torque uses", _torque_above_u, "segment 1 (carry)", "a joint torque uses"),
+    "u below the optimum": (
+        "is below the recomputed optimum",
+        lambda P: _set(P["hold"].segments[1].stability[0],
+                       u=P["hold"].segments[1].stability[0].u - 0.1) or P["hold"],
+        "segment 1 (carry)", "certificate gravity: recorded u = "),
+}  # fmt: skip
+
+# Checks whose corruption cannot avoid setting off others (what else is reported).
+ALSO = {
+    "box above the recorded u": "below the recomputed optimum",
+    "torques above the recorded u": "below the recomputed optimum",
+}
+
+
+@pytest.fixture()
+def plans(builder, hold_plan, regrasp_plan, carry_path_plan, reach_path_plan):
+    """Fresh copies of the valid plans, for one corruption."""
+    out = {"hold": hold_plan, "regrasp": regrasp_plan, "carry_path": carry_path_plan,
+           "reach_path": reach_path_plan}  # fmt: skip
+    out = {k: copy.deepcopy(v) for k, v in out.items()}
+    out["builder"] = builder
+    return out
+
+
+@pytest.mark.parametrize("name", list(CHECKS))
+def test_each_check_fires_on_its_corruption(name, plans, scenario):
+    _, corrupt, where, what = CHECKS[name]
+    report = check(corrupt(plans), scenario)
+    hits = [p for p in report.problems if p.startswith(f"{where}: ") and what in p]
+    assert hits, report.problems
+
+
+def test_box_and_torque_checks_fire_alone(plans, scenario):
+    """The box and the torque checks each see their own excess, not the other's."""
+    for name, other in (("box above the recorded u", "a joint torque uses"),
+                        ("torques above the recorded u", "a gripper wrench uses")):  # fmt: skip
+        report = check(CHECKS[name][1](copy.deepcopy(plans)), scenario)
+        assert not problems_with(report, other), (name, report.problems)
+        assert problems_with(report, ALSO[name])
+
+
+def _problem_calls():
+    """The message argument of each self.problem(where, what) call in validate.py, as
+    source text."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(V))
+    return [
+        ast.unparse(node.args[1])
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "problem"
+        and len(node.args) == 2
+    ]
+
+
+def test_every_check_has_a_corruption():
+    """Each check names one call (its text is found in exactly one), and each call is
+    some check's."""
+    calls = _problem_calls()
+    assert len(calls) >= 50
+    covered = set()
+    for name, (text, *_rest) in CHECKS.items():
+        found = [i for i, c in enumerate(calls) if text in c]
+        assert len(found) == 1, (name, text, [calls[i] for i in found])
+        covered.add(found[0])
+    missing = [calls[i] for i in range(len(calls)) if i not in covered]
+    assert not missing, missing

@@ -28,7 +28,8 @@ Segment kinds (:mod:`bimanual.core.plan`), against the previous configuration (t
     plan; whatever follows is checked as usual, e.g. a carry that would change its
     grasp); ``grasp``: one null grasp becomes set, board pose and both q unchanged.
 Every configuration (initial and each segment's end):
-    the board is held by at least one arm; each grasp's X_BG is the one its id names
+    the board is held by at least one arm; each grasp's id names an edge grasp
+    (``<edge>/<s>/<flip>``, on the board), its X_BG is the one its id names
     (:func:`bimanual.core.grasps.edge_grasp` on the task's board, 1e-6) and the same
     wherever the id appears; each holding arm's TCP,
     ``X_WBase forward_kinematics(q)``, is at ``X_WB X_BG`` within ``fk_position_m`` and
@@ -547,13 +548,18 @@ class _Checker:
             return
         seen[g.id] = g.X_BG
         parsed = _parse_grasp_id(g.id)
-        if parsed is None:
+        if parsed is None:  # before: accepted, its X_BG unchecked (anywhere on the board)
+            self.problem(
+                where,
+                f"{arm} grasp {g.id!r} names no edge grasp (<edge>/<s>/<flip>), so its "
+                "X_BG cannot be checked",
+            )
             return
         edge, s, flip = parsed
         try:
             expected = edge_grasp(self.size, edge, s, flip).X_BG
         except ValueError as e:
-            self.problem(where, f"{arm} grasp {g.id}: {e}")
+            self.problem(where, f"{arm} grasp {g.id} names no grasp on the board: {e}")
             return
         if not _same_pose(g.X_BG, expected, tol):
             dp, dR = _pose_error(np.asarray(g.X_BG), expected)
@@ -617,7 +623,7 @@ class _Checker:
         tol = self.tol
         self.checked["paths"] += 1
         if s.kind not in ("carry", "reach"):
-            self.problem(where, f"a {s.kind} segment has a joint path (only carry and reach may)")
+            self.problem(where, f"the {s.kind} segment has a joint path (only carry and reach may)")
             return
         t = np.asarray(s.path["t"], float)
         Q = {a: np.asarray(s.path[f"q_{a}"], float) for a in ARMS}
