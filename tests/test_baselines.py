@@ -29,9 +29,13 @@ PATHS = BaselineParams(
     tree=PoseTreeParams(iterations=100),
     carry_rrt=RRTParams(max_checks=200, max_time_s=1.0),
 )  # fmt: skip
-# Configurations only (no motions planned): the discrete part on a longer task.
+# Configurations only (no motions planned): the discrete part on a longer task, with a
+# quarter of the random intermediate poses per round (512; the three planners took 51 s
+# with the default 2,048, 16 s with 512).
 DISCRETE = BaselineParams(
-    candidates=CandidateParams(grasps_per_arm=6, num_q7=8, ranking="random"), joint_paths=False
+    candidates=CandidateParams(grasps_per_arm=6, num_q7=8, ranking="random"),
+    joint_paths=False,
+    intermediate_samples=512,
 )
 
 

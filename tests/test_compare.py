@@ -383,15 +383,30 @@ def test_table_means_and_ratios_to_the_reference_planner():
 def test_every_registered_planner_gives_a_record(tmp_path):
     """Each registered planner on one drilling instance: planned, or failed with a
     project error naming why; never an unexpected exception."""
+    from dataclasses import replace
+
+    from test_baselines import PATHS
+
     planners = [p for p in PLANNERS if PLANNERS[p] not in (HOLD, RAISING)]
+    kwargs = planner_kwargs(planners)
+    # The baselines with one search and one round of random intermediates: on this
+    # instance they find no one-arm hold and fail in seconds (with the joint-path tests'
+    # 30 replans: 65-95 s each); ours and the ablation plan it.
+    quick = replace(PATHS, max_replans=1, intermediate_rounds=1)
+    kwargs.update({p: {"params": quick} for p in ("minimal-regrasp", "random", "greedy")
+                   if p in planners})  # fmt: skip
     result = run_comparison(
         "drilling", 1, 0, planners, 2, tmp_path, simulate=False, progress=False,
-        task_kwargs=ONE_HOLE, planner_kwargs=planner_kwargs(planners),
+        task_kwargs=ONE_HOLE, planner_kwargs=kwargs,
     )  # fmt: skip
     assert [r["planner"] for r in result.records] == planners
     for r in result.records:
         assert r["status"] in ("ok", "failed"), r["error"]
         assert r["success"] or r["reason"]
+        if r["status"] == "failed":
+            assert r["stage"] == "plan" and "Error" in r["reason"], r["reason"]
+    by_name = {r["planner"]: r for r in result.records}
+    assert by_name["ours"]["status"] == "ok" and by_name["ours"]["plan"]["valid"]
     table = (tmp_path / "table.md").read_text()
     for p in planners:
         assert f"| {p} |" in table
