@@ -109,12 +109,14 @@ def test_joint_paths_survive_json_and_tampering_is_caught(minimal_plan, tmp_path
     assert all(s.path is None for s in Plan.from_json(d).segments)
 
 
+@pytest.mark.slow
 def test_same_seed_same_plan():
     a = get_planner("minimal-regrasp")(TWO_DRILLS, seed=1, params=PATHS)
     b = get_planner("minimal-regrasp")(TWO_DRILLS, seed=1, params=PATHS)
     assert stats_free(a) == stats_free(b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["random", "greedy"])
 def test_random_and_greedy_plans_with_joint_paths_are_accepted(name):
     plan = get_planner(name)(TWO_DRILLS, params=PATHS)
@@ -124,6 +126,7 @@ def test_random_and_greedy_plans_with_joint_paths_are_accepted(name):
     assert all(s.path is not None for s in plan.segments if s.kind in ("carry", "reach"))
 
 
+@pytest.mark.slow
 def test_combined_task_regrasps_of_the_baselines():
     task = generate_task("combined", 0)
     plans = {n: get_planner(n)(task, params=DISCRETE) for n in ("minimal-regrasp", "greedy",
@@ -143,6 +146,7 @@ def test_combined_task_regrasps_of_the_baselines():
     assert plans["minimal-regrasp"].regrasps() <= plans["random"].regrasps()
 
 
+@pytest.mark.slow
 def test_ablation_is_ours_with_random_grasps_and_no_manipulability():
     task = generate_task("combined", 0)
     params = PlannerParams(

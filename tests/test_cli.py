@@ -28,6 +28,7 @@ def test_view_html_names_the_workcell(tmp_path):
     assert any(p.startswith("/drake/collision/panda_left") for p in paths)
 
 
+@pytest.mark.slow
 def test_demo_prints_measurements_and_writes_replay(tmp_path):
     out = tmp_path / "replay.html"
     proc = _run("demo", "--duration", "1.0", "--html", str(out))
@@ -89,6 +90,7 @@ def test_help_documents_the_exit_codes(capsys):
         assert "exit codes:" in out and "problems" in out and "bad input" in out
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     """SIGINT to the whole process group, as a terminal sends it, during a map build with
     two worker processes."""

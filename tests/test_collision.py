@@ -386,6 +386,7 @@ def drake_samples(model, station):
     return qL, qR, w, X_WB, mins, collides
 
 
+@pytest.mark.slow
 def test_min_distances_match_drake(model, drake_samples):
     qL, qR, w, X_WB, drake, _ = drake_samples
     # The station filters both grippers against the board: held by both arms.
@@ -399,6 +400,7 @@ def test_min_distances_match_drake(model, drake_samples):
         assert np.sum(ours[name] < 0) >= 30 and np.sum(ours[name] > 0) >= 30, name
 
 
+@pytest.mark.slow
 def test_in_collision_matches_drake(model, drake_samples):
     qL, qR, w, X_WB, _, collides = drake_samples
     ours = model.in_collision(qL, qR, X_WB, ("left", "right"), (w[:, 0], w[:, 1]))
@@ -789,6 +791,7 @@ def test_tracker_rows_equal_distance_constraints_along_a_motion(model, compiled,
     assert 2 <= tracker.refreshes < n // 2
 
 
+@pytest.mark.slow
 def test_tracker_displacement_bound_is_conservative(model):
     """After a refresh, a step that moves a sphere by more than the margin refreshes, and
     between refreshes no pair outside the candidates gets below the influence distance."""
@@ -814,6 +817,7 @@ def test_tracker_displacement_bound_is_conservative(model):
 
 
 @pytest.mark.parametrize("fixed", [False, True])
+@pytest.mark.slow
 def test_compiled_tracker_equals_numpy_tracker(model, fixed):
     """The compiled calls give the numpy calls' rows (distances and Jacobians to
     rounding; rows of equal distance, e.g. mirrored pairs, may swap) and refresh at the

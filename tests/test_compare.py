@@ -140,6 +140,7 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_files_agree_run_by_run(planned):
     planners, out, result = planned
     assert planners[0] == "ours"  # the planner under test is among them
@@ -178,6 +179,7 @@ def test_files_agree_run_by_run(planned):
     assert setup["planners"] == planners and setup["runs"] == len(rows)
 
 
+@pytest.mark.slow
 def test_a_resumed_comparison_skips_finished_runs(planned):
     planners, out, _ = planned
     files = sorted((out / "runs").rglob("*.json"))
@@ -206,6 +208,7 @@ def test_a_resumed_comparison_skips_finished_runs(planned):
         run_comparison("drilling", 2, 3, planners, 0, out, **{**kwargs, "simulate": True})
 
 
+@pytest.mark.slow
 def test_failing_runs_are_recorded_with_their_reason(registered, tmp_path):
     # 400-500 N on one hole: no configuration resists it, the hold's plan does not pass
     # the plan checker, and the last planner raises.
@@ -239,6 +242,7 @@ def test_failing_runs_are_recorded_with_their_reason(registered, tmp_path):
     assert again.ran == 2  # the hold's run is "ok", only its plan is not
 
 
+@pytest.mark.slow
 def test_simulated_runs_have_metrics_traces_and_plots(held):
     out, result = held
     assert result.complete and result.ran == 2
@@ -265,6 +269,7 @@ def test_simulated_runs_have_metrics_traces_and_plots(held):
     assert "2/2 (100%)" in (out / "table.md").read_text()
 
 
+@pytest.mark.slow
 def test_dask_gives_the_results_of_the_local_pool(planned, held, tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     monkeypatch.setitem(PLANNERS, "hold", HOLD)
@@ -303,6 +308,7 @@ def test_an_unreachable_scheduler_is_an_error(tmp_path):
     assert not (tmp_path / "x" / "runs").exists()
 
 
+@pytest.mark.slow
 def test_compare_command(registered, tmp_path, capsys):
     out = tmp_path / "cmp"
     argv = ["compare", "--kind", "combined", "--instances", "2", "--planners", "hold",
@@ -334,6 +340,7 @@ def test_compare_command_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_experiment_scripts(registered, tmp_path, capsys):
     scripts = {
         "task1_ablation.py": ("cutting", ["ours", "ablation"]),
@@ -424,6 +431,7 @@ def test_an_output_that_is_a_file_is_refused_before_planning(registered, tmp_pat
     assert out.read_text() == "a file" and list(tmp_path.iterdir()) == [out]
 
 
+@pytest.mark.slow
 def test_a_damaged_time_series_is_left_out_of_the_plots(held, tmp_path):
     import shutil
 
@@ -443,6 +451,7 @@ def test_a_damaged_time_series_is_left_out_of_the_plots(held, tmp_path):
     assert (copy / "table.md").exists() and not (copy / "sigma_min.png").exists()
 
 
+@pytest.mark.slow
 def test_the_aggregates_are_written_all_or_none(held, tmp_path, monkeypatch):
     import errno
 
@@ -518,6 +527,7 @@ def _gone(pid: int, within_s: float) -> bool:
         time.sleep(0.1)
 
 
+@pytest.mark.slow
 def test_a_killed_comparison_leaves_no_worker_running(tmp_path):
     """SIGKILL of the comparison: its pool worker ends too (before: it kept a core busy)."""
     import os
@@ -534,6 +544,7 @@ def test_a_killed_comparison_leaves_no_worker_running(tmp_path):
         proc.stderr.close()
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_a_comparison_and_its_workers(tmp_path):
     import os
     import signal

@@ -16,6 +16,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -151,12 +152,14 @@ def _check_task_text(text: str) -> None:
 
 @FUZZ
 @given(text=st.one_of(_mutated(EXAMPLE, YAML_TOKENS), _mutated(COMBINED, YAML_TOKENS)))
+@pytest.mark.slow
 def test_mutated_task_files_load_or_are_refused(text):
     _check_task_text(text)
 
 
 @FUZZ
 @given(text=_alias_bombs())
+@pytest.mark.slow
 def test_alias_bombs_load_or_are_refused(text):
     _check_task_text(text)
 

@@ -87,6 +87,7 @@ def test_empty_column_is_an_error():
         graph.shortest_path(nodes, [np.array([0]), np.array([], int)], 0)
 
 
+@pytest.mark.slow
 def test_large_graph_stays_linear():
     """Thousands of nodes per column: edges grow with the same-grasp groups, not n^2."""
     rng = np.random.default_rng(1)

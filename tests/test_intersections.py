@@ -130,6 +130,7 @@ def test_find_intermediate_deterministic(ctx, X0):
     assert not np.array_equal(a.X_WB, c.X_WB)
 
 
+@pytest.mark.slow
 def test_gradient_resampling_reduces_displacement(ctx, X0):
     """For every seed the resampling lowers D clearly below the best force-balance seed's
     (most of what remains is the hang's rotation of about 80 deg, rho * 1.4 rad)."""
@@ -166,6 +167,7 @@ def test_impossible_returns_none(ctx, X0, case):
     assert I.find_intermediate(ctx, X, "left", G_L, G_R, G_R2, q, rng=0) is None
 
 
+@pytest.mark.slow
 def test_mtc_shares_one_pose(ctx, X0):
     """A 1 kg board hung from its (+x, +y) corner: the left's +x/+0.14 and the right's
     +y/+0.24 both hold it alone at one pose, so MTC does both regrasps with one board
@@ -303,6 +305,7 @@ def test_hang_seeds_start_with_the_references(ctx, table):
     assert not table.holds[:8].any() and table.holds.any()
 
 
+@pytest.mark.slow
 def test_hang_table_agrees_with_find_intermediate(ctx, X0, table):
     """The oracle says a regrasp is feasible exactly when the intersection search finds
     a hold from the same poses (and the same IK reference), and the search then finds

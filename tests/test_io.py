@@ -144,6 +144,7 @@ def test_a_write_killed_by_sigkill_leaves_nothing(tmp_path):
         assert left == []
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_and_exit_2(tmp_path):
     """A write that fails for want of room (here a file size limit, EFBIG, in place of a
     full disk: the same OSError path) exits 2 with one line and leaves nothing."""

@@ -298,6 +298,7 @@ def reach_run(scenario):
     return plan, sim, SimulatePlan(plan, scenario, progress=False)
 
 
+@pytest.mark.slow
 def test_simulated_reach_follows_its_joint_path(reach_run):
     """The right TCP follows FK of the reach's joint path within a few millimetres and
     takes its grasp; the run's metrics are finite; the log records the QP's k_manip."""
@@ -322,6 +323,7 @@ def test_simulated_reach_follows_its_joint_path(reach_run):
     assert float(log["qp_k_manip"]) == QPParams().k_manip
 
 
+@pytest.mark.slow
 def test_simulated_two_arm_carry_follows_its_joint_paths(scenario):
     """Both holders follow FK of their own joint paths within a millimetre, with the
     cooperative constraint on; the carry keeps the plan's 0.8 s and the run succeeds."""

@@ -405,6 +405,7 @@ def test_model_hash_covers_the_robot_constants(monkeypatch):
 # -- command line -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_build_info_show(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     assert main(["map", "build", "--resolution", "0.3", "--workers", "2"]) == 0

@@ -83,6 +83,7 @@ def test_a_plan_of_the_wrong_structure_is_a_plan_error(plan, case):
     assert "\n" not in message and len(message) < 300
 
 
+@pytest.mark.slow
 def test_the_check_of_a_malformed_plan_exits_2_with_one_line(plan, tmp_path):
     """Exit 1 means "problems found"; a plan that cannot be read is bad input, exit 2."""
     for k, case in enumerate(("stats a string", "X_WBase a list", "w_G a string")):
@@ -118,6 +119,7 @@ def test_a_plan_carries_extra_scalar_fields_of_its_operations(scenario, tmp_path
     assert again.task == task
 
 
+@pytest.mark.slow
 def test_an_inflated_wrench_box_is_a_problem(plan, scenario, tmp_path):
     """A tenfold box certifies loads the gripper cannot hold: the checker compares the
     plan's box with the scenario's gripper (tau_max with the Panda's already)."""

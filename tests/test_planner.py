@@ -93,6 +93,7 @@ def _brute_force(cs, columns, feasible) -> int:
     return min(best.values())
 
 
+@pytest.mark.slow
 def test_search_finds_the_brute_force_minimum(pmap):
     # Drills near each short edge force the default short-edge grasps to move.
     task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.0, 0.12))
@@ -133,6 +134,7 @@ def test_search_finds_the_brute_force_minimum(pmap):
     assert plan.intermediates() >= 1
 
 
+@pytest.mark.slow
 def test_stability_screening_matches_the_lp(pmap):
     """The bounds decide most checks; the stable mask is the LP's, the LP's u where it
     ran, a feasible point's u (>= the optimum) for the stable ones the upper bound
@@ -156,6 +158,7 @@ def test_stability_screening_matches_the_lp(pmap):
     np.testing.assert_allclose(screened.u[m[:50], n[:50]], full.u[m[:50], n[:50]], atol=1e-8)
 
 
+@pytest.mark.slow
 def test_same_seed_same_plan(pmap):
     task = task_of(drill("a", 0.2, 0.1))
     a = plan_task(task, seed=3, params=FAST, performance_map=pmap)
@@ -163,6 +166,7 @@ def test_same_seed_same_plan(pmap):
     assert stats_free(a) == stats_free(b)
 
 
+@pytest.mark.slow
 def test_plan_json_round_trip(pmap, tmp_path):
     task = task_of(drill("a", 0.2, 0.1))
     plan = plan_task(task, params=FAST, performance_map=pmap)
@@ -184,6 +188,7 @@ def _numbers(d) -> list[float]:
     return [float(d)]
 
 
+@pytest.mark.slow
 def test_combined_task_plan_is_accepted_by_the_checker(pmap):
     task = generate_task("combined", 0)
     plan = plan_task(task, params=FAST, performance_map=pmap)
@@ -194,6 +199,7 @@ def test_combined_task_plan_is_accepted_by_the_checker(pmap):
     assert plan.worst_utilisation() <= 1.0
 
 
+@pytest.mark.slow
 def test_online_plan_is_valid_and_not_better_than_offline(pmap):
     task = task_of(drill("a", 0.2, 0.1), drill("b", -0.22, -0.1), drill("c", 0.21, -0.1))
     offline = plan_task(task, params=FAST, performance_map=pmap)
@@ -238,6 +244,7 @@ def _cli(*args):
     )
 
 
+@pytest.mark.slow
 def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path):
     out = tmp_path / "plan.json"
     task = tmp_path / "task.yaml"
@@ -257,6 +264,7 @@ def test_cli_bad_inputs_exit_2_and_write_nothing(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_check_reports_a_tampered_plan(pmap, tmp_path):
     light = drill("d0", 0.0, 0.0, force=5.0, torque=0.2)
     plan = plan_task(task_of(light), params=FAST, performance_map=pmap)

@@ -254,6 +254,7 @@ def test_default_promp_is_cached():
     assert default_promp() is default_promp()
 
 
+@pytest.mark.slow
 def test_too_fast_motions_are_lengthened_to_the_speed_limits():
     plan = regrasp_plan()
     options = TimelineOptions(max_tcp_speed_m_s=0.1, max_tcp_rate_rad_s=0.5)
@@ -390,6 +391,7 @@ def test_a_carried_board_turns_about_its_centre():
     assert path.X[:, :3, 3] == pytest.approx(translation.X[:, :3, 3], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_motions_keep_the_joints_within_their_speed_limit(plan):
     """Every carry and reach gets at least the time the joints need along its path (from
     the plan's joint positions) at max_joint_speed_scale of the Panda's limits."""

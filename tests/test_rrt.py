@@ -78,6 +78,7 @@ def test_reach_needs_the_rrt_and_is_collision_free_at_a_fine_resampling(cell):
     assert scene.openings == (0.02, 0.08)
 
 
+@pytest.mark.slow
 def test_same_seed_same_path_and_the_seed_matters(cell):
     workcell, init = cell
     paths = [
@@ -166,6 +167,7 @@ def tree_goal(init, dp=(0.11, 0.0, 0.09), rotvec=(0.82, 0.46, 0.53)):
     return X
 
 
+@pytest.mark.slow
 def test_followed_carry_tree_reaches_a_goal_the_straight_carry_cannot(cell):
     workcell, init = cell
     X_goal = tree_goal(init)
@@ -192,6 +194,7 @@ def test_followed_carry_tree_reaches_a_goal_the_straight_carry_cannot(cell):
     np.testing.assert_allclose(X_WB[-1], X_goal, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_followed_carry_tree_is_deterministic_and_fails_clearly(cell):
     workcell, init = cell
     X_goal = tree_goal(init)

@@ -57,6 +57,7 @@ def carry_and_drill(scenario, tmp_path_factory):
     return plan, result, out
 
 
+@pytest.mark.slow
 def test_carry_and_drill_succeeds_with_the_board_held(carry_and_drill):
     plan, result, _ = carry_and_drill
     m = result.metrics
@@ -76,6 +77,7 @@ def test_carry_and_drill_succeeds_with_the_board_held(carry_and_drill):
     assert np.all(result.log["grasp_state"] == 1.0)
 
 
+@pytest.mark.slow
 def test_metrics_are_recomputed_from_the_saved_log(carry_and_drill):
     _, result, out = carry_and_drill
     log = LoadLog(out / "run.npz")
@@ -86,6 +88,7 @@ def test_metrics_are_recomputed_from_the_saved_log(carry_and_drill):
         assert _same(again[key], result.metrics[key]), key
 
 
+@pytest.mark.slow
 def test_measured_grasp_loads_balance_the_board_under_the_drill(carry_and_drill):
     """While the drill acts at full force, the grippers' wrenches (from the joint-7
     reactions) balance the board's weight and the drill, and match the certificate that
@@ -119,6 +122,7 @@ def test_measured_grasp_loads_balance_the_board_under_the_drill(carry_and_drill)
     assert np.abs(board[:, 4:7] - plan.segments[-1].X_WB[:3, 3]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_replay_is_written(carry_and_drill):
     _, _, out = carry_and_drill
     html = out / "replay.html"
@@ -126,6 +130,7 @@ def test_replay_is_written(carry_and_drill):
     assert html.stat().st_size > 100_000
 
 
+@pytest.mark.slow
 def test_regrasp_with_a_level_one_arm_hold_overloads_the_gripper(scenario):
     """The right arm lets go, reaches and takes another grasp; the board stays put (the
     weld) but one gripper alone cannot hold a level board by its edge: the grasp-load
@@ -180,6 +185,7 @@ class _HoldStill(LeafSystem):
         context.get_mutable_discrete_state(self._q).SetFromVector(np.r_[q_left, q_right])
 
 
+@pytest.mark.slow
 def test_a_hand_that_misses_its_grasp_stops_the_simulation(scenario):
     """With arms that never move, the right hand is 0.1 m from its new grasp when the weld
     would switch on: the simulation stops there and says why."""
@@ -223,6 +229,7 @@ def test_simulate_command_writes_metrics_and_log(short_files, capsys):
     assert data["max_board_deviation_m"] == recomputed["max_board_deviation_m"]
 
 
+@pytest.mark.slow
 def test_simulate_command_plans_when_no_plan_is_given(short_files):
     task_path, _, tmp = short_files
     out, plan_out = tmp / "planned.json", tmp / "made.json"
@@ -417,6 +424,7 @@ def _reach_through_the_board(plan: Plan) -> Plan:
     return dataclasses.replace(plan, segments=segs)
 
 
+@pytest.mark.slow
 def test_a_reach_that_drives_the_hand_through_the_board_fails_naming_the_pair(scenario):
     """A free hand collides with the board (its filter is on only while it grasps, holds or
     releases): driven into the board by a controller that does not avoid it, the contact
@@ -430,6 +438,7 @@ def test_a_reach_that_drives_the_hand_through_the_board_fails_naming_the_pair(sc
     assert "and board::board" in m["reason"]
 
 
+@pytest.mark.slow
 def test_a_carry_that_sweeps_the_board_into_the_obstacle_fails_naming_the_pair(scenario):
     """A two-arm carry whose board ends 3 cm inside the obstacle (no lift, no avoidance)
     records a board-obstacle contact and fails; the default controller, which keeps the

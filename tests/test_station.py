@@ -131,6 +131,7 @@ def test_command_inputs_are_optional(station, scenario):
 
 
 @pytest.mark.parametrize("feedforward, tolerance_m", [(True, 1e-4), (False, 2e-3)])
+@pytest.mark.slow
 def test_two_arm_hold_keeps_the_board_still(scenario, feedforward, tolerance_m):
     result = SimulateHold(scenario, duration_s=2.0, feedforward=feedforward)
     assert result.max_board_deviation_m < tolerance_m
@@ -138,6 +139,7 @@ def test_two_arm_hold_keeps_the_board_still(scenario, feedforward, tolerance_m):
     assert result.max_torque_utilisation <= 1.0
 
 
+@pytest.mark.slow
 def test_one_arm_hold_after_release(scenario):
     result = SimulateHold(scenario, duration_s=3.0, release_arm="panda_right", release_at_s=1.5)
     assert result.one_arm_from_s == pytest.approx(1.5)
