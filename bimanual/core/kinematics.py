@@ -675,6 +675,7 @@ def best_ik(
     *,
     frame: Frame = "tcp",
     tie_rtol: float = BEST_IK_TIE_RTOL,
+    min_limit_distance: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The most dexterous IK solution over all branches and sampled q7 values.
 
@@ -694,6 +695,8 @@ def best_ik(
         q_ref: reference configuration (7,) or (..., 7) [rad], or None.
         frame: ``"tcp"`` or ``"flange"``, the frame that X places.
         tie_rtol: relative score tolerance within which q_ref proximity decides [-].
+        min_limit_distance: only solutions at least this far from every joint limit
+            count (:func:`joint_limit_distance`) [rad]; 0: all within the limits.
 
     Returns:
         q: (..., 7) [rad], NaN where no solution exists; ok: (...,) bool.
@@ -713,6 +716,10 @@ def best_ik(
 
     score = ik_score(q_all)
     score[np.isnan(score)] = -np.inf
+    if min_limit_distance > 0.0:
+        with np.errstate(invalid="ignore"):
+            margin = np.minimum(q_all - Q_MIN, Q_MAX - q_all).min(axis=-1)
+        score[~(margin >= min_limit_distance)] = -np.inf
     best = np.max(score, axis=-1, keepdims=True)
     ok = np.isfinite(best[..., 0])
 

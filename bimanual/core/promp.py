@@ -573,7 +573,7 @@ class GlobalPath:
         self._dq_goal = dq_from_transforms(X_g)[0]
         self._tube_promp = promp
         if self.options.condition_tube:
-            self._tube_promp = promp.condition(np.array([0.0, 1.0]), xi_ends)
+            self._tube_promp = _conditioned_on_ends(promp, xi_ends)
         self.t = np.linspace(0.0, self.duration_s, self.options.n_steps)
         self.z = self.phase(self.t)[0]
         self.dq_WG = self.dq_at_phase(self.z)
@@ -668,6 +668,19 @@ class GlobalPath:
         out = np.array(xi, dtype=float, copy=True)
         out[..., 3:] *= self.shape_scale
         return out
+
+
+_ENDS_CONDITIONED: dict[int, tuple[ProMP, ProMP]] = {}
+
+
+def _conditioned_on_ends(promp: ProMP, xi_ends: np.ndarray) -> ProMP:
+    """``promp.condition([0, 1], xi_ends)`` (xi_ends its own mean at both ends), computed
+    once per ProMP: it depends on the ProMP alone, and every path of it needs it."""
+    hit = _ENDS_CONDITIONED.get(id(promp))
+    if hit is None or hit[0] is not promp:
+        hit = (promp, promp.condition(np.array([0.0, 1.0]), xi_ends))
+        _ENDS_CONDITIONED[id(promp)] = hit
+    return hit[1]
 
 
 def imitation_path(

@@ -1,0 +1,115 @@
+"""Joint paths for a plan's motions (bimanual.motion.plan_motions): a two-arm carry gets
+one continuous joint path per arm that keeps the board rigid between the hands, the
+configurations' joints and grasps follow the paths, the holds are certified at those
+joints, and a plan without joint paths is refused naming its segment and arm."""
+
+import numpy as np
+import pytest
+
+from bimanual.core import kinematics
+from bimanual.core.plan import ARMS
+from bimanual.core.tasks import generate_task
+from bimanual.motion.plan_motions import MotionFailure, MotionParams, flip_grasp, plan_motions
+from bimanual.motion.redundancy import RZ_PI, RedundancyParams
+from bimanual.planners.ours import certify, make_workcell
+from bimanual.scenario import load_scenario
+from bimanual.simulate import hold_plan
+
+
+def rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+@pytest.fixture(scope="module")
+def setting():
+    task = generate_task("drilling", 0)
+    scenario = load_scenario()
+    workcell, _ = make_workcell(task, scenario)
+    X = hold_plan(scenario, task).initial.X_WB.copy()
+    X[2, 3] += 0.05
+    plan = hold_plan(scenario, task, carry_to=X @ rz(0.3))
+    by_id = {op.id: op for op in task.operations}
+
+    def cert(config, op):
+        return certify(config, workcell, None if op is None else by_id[op])
+
+    def run(params=None):
+        return plan_motions(
+            plan.initial, plan.segments, workcell.collision, task.board.mass_kg, cert, params,
+            operation_wrenches={op.id: op.wrench_B() for op in task.operations},
+            gripper=workcell.gripper, tau_max=workcell.tau_max,
+        )  # fmt: skip
+
+    return plan, workcell, run
+
+
+def test_a_carry_gets_continuous_joint_paths_that_keep_the_board_rigid(setting):
+    plan, workcell, run = setting
+    motions = run()
+    assert [s.kind for s in motions.segments] == [s.kind for s in plan.segments]
+    carry = motions.segments[0]
+    assert carry.kind == "carry" and carry.path is not None
+    t = np.asarray(carry.path["t"])
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0) and t[-1] == pytest.approx(carry.duration_s)
+    step = RedundancyParams().max_step_rad
+    X = {}
+    for a in ARMS:
+        q = np.asarray(carry.path[f"q_{a}"])
+        assert len(q) == len(t)
+        assert np.abs(np.diff(q, axis=0)).max() <= step + 1e-12
+        X[a] = workcell.collision.X_WBase[a] @ kinematics.forward_kinematics(q)
+        # The path starts at the initial joints and ends at the carry's configuration.
+        np.testing.assert_allclose(q[0], motions.initial.q[a], atol=1e-12)
+        np.testing.assert_allclose(q[-1], carry.q[a], atol=1e-12)
+    # The board is rigid between the hands: their relative pose is constant (the hands
+    # may hold either way round about their approach axes, the grasp records which).
+    rel = np.linalg.inv(X["left"]) @ X["right"]
+    np.testing.assert_allclose(rel, np.repeat(rel[:1], len(rel), 0), atol=1e-6)
+    for config in (motions.initial, carry):
+        for a in ARMS:
+            X_fk = workcell.collision.X_WBase[a] @ kinematics.forward_kinematics(config.q[a])
+            np.testing.assert_allclose(X_fk, config.X_WB @ config.grasp[a].X_BG, atol=1e-6)
+
+
+def test_the_holds_are_certified_at_the_chosen_joints(setting):
+    _, workcell, run = setting
+    motions = run()
+    for config in (motions.initial, *motions.segments):
+        for c in config.stability:
+            assert c.u <= 1.0
+            again = certify(config, workcell, None)
+            if c.operation is None:
+                assert again.u == pytest.approx(c.u, abs=1e-6)
+    assert motions.stats["min_margin_rad"] >= RedundancyParams().floor_rad
+    assert motions.stats["worst_utilisation"] <= 1.0
+
+
+def test_the_same_plan_gives_the_same_joint_paths(setting):
+    _, _, run = setting
+    a, b = run(), run()
+    for s, t in zip(a.segments, b.segments, strict=True):
+        if s.path is not None:
+            for a_ in ARMS:
+                np.testing.assert_array_equal(s.path[f"q_{a_}"], t.path[f"q_{a_}"])
+
+
+def test_a_plan_without_a_joint_path_is_refused_naming_the_segment_and_arm(setting):
+    _, _, run = setting
+    strict = MotionParams(redundancy=RedundancyParams(floor_rad=0.6, margin_cap_rad=0.7))
+    with pytest.raises(MotionFailure) as info:
+        run(strict)
+    k, arm, reason = info.value.failures[0]
+    assert arm in ARMS and k in (-1, 0)
+    assert "within 0.60 rad of a joint limit" in reason and f"the {arm} arm" in reason
+
+
+def test_a_flipped_grasp_is_the_same_grasp_turned_half_a_turn():
+    task = generate_task("drilling", 0)
+    g = hold_plan(load_scenario(), task).initial.grasp["left"]
+    f = flip_grasp(g)
+    assert f.id[:-1] == g.id[:-1] and f.id[-1] != g.id[-1]
+    np.testing.assert_allclose(f.X_BG, g.X_BG @ RZ_PI, atol=1e-15)
+    np.testing.assert_allclose(flip_grasp(f).X_BG, g.X_BG, atol=1e-15)
