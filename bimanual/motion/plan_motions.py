@@ -95,6 +95,8 @@ class MotionParams:
         max_tcp_speed_m_s, max_tcp_rate_rad_s: TCP speed limits of the timing.
         joint_speed_scale: joint speed limit, as a fraction of the Panda's.
         min_motion_s, max_motion_s: shortest and longest motion [s].
+        pivot_rounds: rounds of turning failing carries about their next pivot
+            (:func:`carry_pivots`).
         reach_rounds: rounds of choosing a reach's end joints anew when no free-space
             path joins the ones chosen.
     """
@@ -113,6 +115,7 @@ class MotionParams:
     min_motion_s: float = 1.0
     max_motion_s: float = 30.0
     reach_rounds: int = 4
+    pivot_rounds: int = 6
 
     def __post_init__(self) -> None:
         for name in ("sample_m", "sample_rad", "max_tcp_speed_m_s", "max_tcp_rate_rad_s",
@@ -279,6 +282,7 @@ def board_path(
     board_size: np.ndarray,
     params: MotionParams,
     cache: dict | None = None,
+    pivot_B: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
     """A carry's board path: (poses (n, 4, 4), times (n,) from 0 to 1, (largest speed of a
     board corner [m/s], largest angular speed [rad/s]) at unit duration). Its origin follows
@@ -295,15 +299,20 @@ def board_path(
     cache = {} if cache is None else cache
     a, b = _key(X_WB_start), _key(X_WB_goal)
     flip = a > b
-    key = ("board_path", params, a if not flip else b, b if not flip else a)
+    p_B = np.zeros(3) if pivot_B is None else np.asarray(pivot_B, dtype=float)
+    key = ("board_path", params, a if not flip else b, b if not flip else a, _key(p_B))
     if key not in cache:
         X0, X1 = (X_WB_goal, X_WB_start) if flip else (X_WB_start, X_WB_goal)
         options = params.paths
-        base = board_samples(promp, X0, X1, 1.0, options, 0.0)
-        lift = _lift_for(base.X, board_size, boxes, options, X0, X1)
+        # The pivot's frame (the board's, moved to p_B) on the imitation path.
+        T_BP = np.eye(4)
+        T_BP[:3, 3] = p_B
+        base = board_samples(promp, X0 @ T_BP, X1 @ T_BP, 1.0, options, 0.0)
+        X = base.X @ np.linalg.inv(T_BP)
+        V = base.V.copy()  # [w; v] of the pivot: the board origin's v = v_P + w x (o - p)
+        V[:, 3:] += np.cross(V[:, :3], X[:, :3, 3] - base.X[:, :3, 3])
+        lift = _lift_for(X, board_size, boxes, options, X0, X1)
         tau = base.t / base.t[-1]
-        X = base.X.copy()
-        V = base.V.copy()
         X[:, 2, 3] += lift * _bell(tau)
         V[:, 5] += lift * 192.0 * tau**2 * (1.0 - tau) ** 2 * (1.0 - 2.0 * tau)
         h = 0.5 * np.asarray(board_size, float)
@@ -335,12 +344,13 @@ def carry_path(
     board_size: np.ndarray,
     params: MotionParams,
     cache: dict | None = None,
+    pivot_B: np.ndarray | None = None,
 ) -> CarryShape:
-    """A carry's task-space path (module docstring): the board on :func:`board_path`, each
-    holder's TCP at ``X_WB X_BG``."""
+    """A carry's task-space path (module docstring): the board on :func:`board_path`
+    (turning about ``pivot_B``, default its origin), each holder's TCP at ``X_WB X_BG``."""
     arms = tuple(a for a in ARMS if a in X_BG)
     X_WB, tau, speed = board_path(promp, X_WB_start, X_WB_goal, boxes, board_size, params,
-                                  cache)  # fmt: skip
+                                  cache, pivot_B)  # fmt: skip
     return CarryShape(arms, X_WB, tau, {a: X_WB @ X_BG[a] for a in arms}, speed)
 
 
@@ -460,6 +470,20 @@ def _reach_arm(prev: Configuration, seg: Segment) -> str:
     return free[0]
 
 
+def carry_pivots(X_BG: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The points (board frame) a carry's board may turn about, in the order they are
+    tried: the board's origin, the midpoint of the holders' TCPs (two holders), each
+    holder's TCP. Turning about the origin swings a holder's hand by up to 0.4 m on a
+    90 deg turn, which can take it out of reach part-way; turning about the hands keeps
+    their travel small."""
+    points = [np.zeros(3)]
+    tcps = [np.asarray(X_BG[a], float)[:3, 3] for a in ARMS if a in X_BG]
+    if len(tcps) == 2:
+        points.append(0.5 * (tcps[0] + tcps[1]))
+    points.extend(tcps)
+    return points
+
+
 def motion_shapes(
     initial: Configuration,
     segments: Sequence[Segment],
@@ -467,10 +491,14 @@ def motion_shapes(
     params: MotionParams,
     promp=None,
     cache: dict | None = None,
+    pivots: dict[int, int] | None = None,
 ) -> dict[int, CarryShape | ReachShape]:
     """The task-space path of every carry and reach segment (index -> shape); ``cache``
     keeps them across calls, keyed by what they depend on. A free arm that does not
-    come from a release starts from its joints (it is parked: they are known)."""
+    come from a release starts from its joints (it is parked: they are known).
+    ``pivots``: per carry segment, which of :func:`carry_pivots` its board turns about
+    (default the first, the origin)."""
+    pivots = pivots or {}
     promp = promp or default_promp()
     cache = {} if cache is None else cache
     boxes = list(collision.boxes)
@@ -481,11 +509,12 @@ def motion_shapes(
         prev = configs[k]
         if seg.kind == "carry":
             X_BG = {a: np.asarray(seg.grasp[a].X_BG, float) for a in seg.holding()}
+            p_B = carry_pivots(X_BG)[pivots.get(k, 0)]
             key = ("carry", params, _key(prev.X_WB), _key(seg.X_WB),
-                   tuple((a, _key(X_BG[a])) for a in sorted(X_BG)))  # fmt: skip
+                   tuple((a, _key(X_BG[a])) for a in sorted(X_BG)), _key(p_B))  # fmt: skip
             if key not in cache:
                 cache[key] = carry_path(promp, prev.X_WB, seg.X_WB, X_BG, boxes, size, params,
-                                        cache)  # fmt: skip
+                                        cache, p_B)  # fmt: skip
             out[k] = cache[key]
         elif seg.kind == "reach":
             arm = _reach_arm(prev, seg)
@@ -770,32 +799,30 @@ def plan_motions(
     params = params or MotionParams()
     cache = {} if cache is None else cache
     segments = list(segments)
-    shapes = motion_shapes(initial, segments, collision, params, promp, cache)
-    t_shapes = time.perf_counter() - t0
-    checks = _Checks(initial, segments, shapes, collision, board_mass_kg, params,
-                     operation_wrenches or {}, gripper, tau_max)  # fmt: skip
-    alone = checks.parts_alone(cache)
-    if alone:
-        raise MotionFailure(alone)
-    order = list(ARMS)
-    error = None
-    for _ in range(2):  # each arm resolved first once (the first does not see the other)
-        checks.resolved.clear()
-        checks.forbidden = {a: [] for a in ARMS}
-        try:
-            for arm in order:
-                checks.resolve(arm)
-            checks.resolve(order[0])  # again, seeing the second (arm-arm, two-arm holds)
-            for arm in ARMS:
-                checks.reaches(arm)
-            error = None
+    carries = [k for k, s in enumerate(segments) if s.kind == "carry"]
+    n_pivots = {k: len(carry_pivots({a: np.eye(4) for a in segments[k].holding()}))
+                for k in carries}  # fmt: skip
+    pivots: dict[int, int] = {}
+    rounds = 0
+    while True:
+        shapes = motion_shapes(initial, segments, collision, params, promp, cache, pivots)
+        checks = _Checks(initial, segments, shapes, collision, board_mass_kg, params,
+                         operation_wrenches or {}, gripper, tau_max)  # fmt: skip
+        error = checks.parts_failing(cache)
+        if error is None:
+            error = checks.chains_failing()
+        if error is None:
             break
-        except MotionFailure as e:
-            error = e
-            order = order[::-1]
-    if error is not None:
-        raise error
-    t_chains = time.perf_counter() - t0 - t_shapes
+        # A carry without a joint path turns its board about its next pivot; the rest
+        # stay as they were (the first pivot that works is kept).
+        nxt = {k for k, _, _ in error.failures
+               if k in n_pivots and pivots.get(k, 0) + 1 < n_pivots[k]}  # fmt: skip
+        rounds += 1
+        if not nxt or rounds > params.pivot_rounds:
+            raise error
+        for k in nxt:
+            pivots[k] = pivots.get(k, 0) + 1
+    t_chains = time.perf_counter() - t0
     resolved, chains = checks.resolved, checks.chains
 
     def q_at(k):
@@ -842,7 +869,8 @@ def plan_motions(
     Q = np.concatenate(qs) if qs else np.empty((0, 7))
     stats = {
         "time_s": time.perf_counter() - t0,
-        "shapes_s": t_shapes,
+        "pivot_rounds": rounds,
+        "pivots": {int(k): int(v) for k, v in pivots.items()},
         "chains_s": t_chains,
         "worst_utilisation": worst,
         "min_margin_rad": float(margins(Q).min()) if len(Q) else float("nan"),
@@ -905,6 +933,31 @@ class _Checks:
                 if cache[key] is not None:
                     out.append((inf.segment, arm, f"the {arm} arm: {piece.name}: {cache[key]}"))
         return sorted(out)
+
+    def parts_failing(self, cache: dict) -> MotionFailure | None:
+        alone = self.parts_alone(cache)
+        return MotionFailure(alone) if alone else None
+
+    def chains_failing(self) -> MotionFailure | None:
+        """Both arms' chains and the reaches' middles, each arm resolved first once (the
+        first does not see the other); the failure of the last try, or None."""
+        order = list(ARMS)
+        error = None
+        for _ in range(2):
+            self.resolved.clear()
+            self.forbidden = {a: [] for a in ARMS}
+            self.middles.clear()
+            try:
+                for arm in order:
+                    self.resolve(arm)
+                self.resolve(order[0])  # again, seeing the second (arm-arm, two-arm holds)
+                for arm in ARMS:
+                    self.reaches(arm)
+                return None
+            except MotionFailure as e:
+                error = e
+                order = order[::-1]
+        return error
 
     # The chains ------------------------------------------------------------------------
 
