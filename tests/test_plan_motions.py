@@ -113,3 +113,32 @@ def test_a_flipped_grasp_is_the_same_grasp_turned_half_a_turn():
     assert f.id[:-1] == g.id[:-1] and f.id[-1] != g.id[-1]
     np.testing.assert_allclose(f.X_BG, g.X_BG @ RZ_PI, atol=1e-15)
     np.testing.assert_allclose(flip_grasp(f).X_BG, g.X_BG, atol=1e-15)
+
+
+def test_a_board_turned_about_a_pivot_keeps_that_point_still_when_it_does_not_move():
+    from bimanual.motion.paths import default_promp
+    from bimanual.motion.plan_motions import board_path, carry_pivots
+
+    X0 = np.eye(4)
+    X0[:3, 3] = [0.5, 0.0, 0.4]
+    p_B = np.array([0.3, 0.1, 0.0])  # a holder's TCP, say
+    # The goal: the board turned by 0.8 rad about the vertical through p_B.
+    T = np.eye(4)
+    T[:3, 3] = p_B
+    X1 = X0 @ T @ rz(0.8) @ np.linalg.inv(T)
+    params = MotionParams()
+    X, tau, _ = board_path(default_promp(), X0, X1, [], np.array([0.6, 0.4, 0.02]), params,
+                           pivot_B=p_B)  # fmt: skip
+    points = X[:, :3, :3] @ p_B + X[:, :3, 3]
+    np.testing.assert_allclose(points, np.repeat(points[:1], len(points), 0), atol=1e-9)
+    np.testing.assert_allclose(X[0], X0, atol=1e-9)
+    np.testing.assert_allclose(X[-1], X1, atol=1e-9)
+    assert tau[0] == 0.0 and tau[-1] == 1.0
+    # About the origin instead, that point swings away.
+    Xo, _, _ = board_path(default_promp(), X0, X1, [], np.array([0.6, 0.4, 0.02]), params)
+    swing = np.linalg.norm(Xo[:, :3, :3] @ p_B + Xo[:, :3, 3] - points[0], axis=1).max()
+    assert swing > 0.05
+    pivots = carry_pivots({"left": T, "right": np.eye(4)})
+    np.testing.assert_allclose(pivots[0], 0.0)
+    np.testing.assert_allclose(pivots[1], 0.5 * p_B)
+    assert len(pivots) == 4
