@@ -12,7 +12,9 @@ and one 4 s drilling (7.3 s simulated). Reported, each the best of ``repeats`` r
    positions (no QP): the cost of everything but the QP;
 3. the station alone holding the board for as long (:func:`bimanual.hold.SimulateHold`,
    the scenario's 1 ms step), the physics' own rate;
-4. (1) with the plant at the scenario's 1 ms step.
+4. (1) with the plant at the scenario's 1 ms step;
+5. (1) with the Simulator's default integrator (error-controlled RK3) for the
+   controllers' integral state instead of explicit Euler at the plant step.
 
 Run: ``python benchmarks/bench_simulate.py [--plan plan.json] [--repeats N]``.
 """
@@ -106,11 +108,16 @@ def main(plan_path: str | None = None, repeats: int = 3) -> dict:
     station = max(SimulateHold(scenario, duration_s=sim_s).realtime_rate for _ in range(repeats))
     slow_options = SimulationOptions(plant_time_step_s=None)
     slow, slow_metrics = _rate(plan, scenario, repeats, options=slow_options)
+    rk3, rk3_metrics = _rate(plan, scenario, repeats,
+                             options=SimulationOptions(integrator="default"))  # fmt: skip
+    same = all(rk3_metrics[k] == metrics[k] for k in metrics
+               if k not in ("wall_time_s", "realtime_rate"))  # fmt: skip
     rows = [
         ("full simulation (2 ms step, QP 100 Hz)", full),
         ("without the QP (arms held still)", still),
         ("station alone, two-arm hold (1 ms)", station),
         ("full simulation, 1 ms plant step", slow),
+        ("full simulation, default integrator (RK3)", rk3),
     ]
     for name, rate in rows:
         print(f"  {name:<40}{rate:6.2f}x real time (best of {repeats})")
@@ -120,7 +127,9 @@ def main(plan_path: str | None = None, repeats: int = 3) -> dict:
         f"{metrics['max_grasp_load_utilisation']:.3f} / "
         f"{slow_metrics['max_grasp_load_utilisation']:.3f}"
     )
-    return {"full": full, "without_qp": still, "station": station, "full_1ms": slow}
+    print(f"  metrics with the default integrator the same as with Euler: {same}")
+    return {"full": full, "without_qp": still, "station": station, "full_1ms": slow,
+            "full_rk3": rk3}  # fmt: skip
 
 
 if __name__ == "__main__":

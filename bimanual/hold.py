@@ -25,7 +25,7 @@ from .core import kinematics, panda, statics
 from .core.grasps import Grasp, edge_grasp
 from .io import atomic_write_text
 from .scenario import Scenario
-from .station import BimanualStation, MakeBimanualStation
+from .station import BimanualStation, ConfigureStationSimulator, MakeBimanualStation
 
 
 def DefaultHoldGrasps(scenario: Scenario) -> dict[str, Grasp]:
@@ -188,6 +188,7 @@ def SimulateHold(
     diagram = builder.Build()
 
     simulator = Simulator(diagram)
+    ConfigureStationSimulator(simulator, station)
     context = simulator.get_mutable_context()
     thickness = float(scenario.board.size_m[2])
     for arm in station.arms:

@@ -459,6 +459,22 @@ class BimanualStation(Diagram):
         return self._plant.EvalBodyPoseInWorld(self._plant_context(root_context), self._board_body)
 
 
+def ConfigureStationSimulator(simulator, station: BimanualStation) -> None:
+    """Sets ``simulator``'s integrator for a Diagram around ``station``: explicit Euler
+    with the plant's time step as its largest step.
+
+    The station's only continuous state is the arm controllers' integral of the position
+    error (``InverseDynamicsController``'s PID). Its integrand, the desired minus the
+    measured state, is constant between the discrete plant's steps (and the commands
+    change only at discrete updates), so one Euler step per plant step integrates it
+    exactly (to rounding) with one derivative evaluation, where the Simulator's default,
+    error-controlled RK3, evaluates it at least three times and subdivides. On the demo's
+    plan every metric came out the same and the run 1.4x faster (BENCHMARKS.md)."""
+    from pydrake.systems.analysis import ResetIntegratorFromFlags
+
+    ResetIntegratorFromFlags(simulator, "explicit_euler", float(station.plant().time_step()))
+
+
 def MakeBimanualStation(
     scenario: Scenario,
     meshcat: Meshcat | None = None,

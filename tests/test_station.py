@@ -181,3 +181,40 @@ def test_a_free_gripper_collides_with_the_board_only_once_its_filter_is_lifted(s
                 found[lifted].add(plant.get_body(b if a == board else a).name())
     assert found[False] == set()
     assert "panda_hand" in found[True]
+
+
+def test_euler_at_the_plant_step_integrates_the_controllers_as_the_default_integrator(
+    station, scenario
+):
+    """The controllers' integral state has an integrand constant between plant steps: one
+    Euler step per plant step gives the default RK3's states (ConfigureStationSimulator)."""
+    from bimanual.station import ConfigureStationSimulator
+
+    q_cmd = panda.Q_READY + 0.05  # an offset the PID's integral acts on
+    finals = []
+    for configure in (False, True):
+        context = station.CreateDefaultContext()
+        for arm in station.arms:
+            station.SetArmPositions(context, arm, panda.Q_READY)
+            station.GetInputPort(f"{arm}.position_commanded").FixValue(context, q_cmd)
+        station.SetActiveGrasps(context, {"panda_left": None, "panda_right": None})
+        station.SetBoardPose(
+            context, RigidTransform(RotationMatrix.MakeZRotation(np.pi / 2), [0.9, 0, 0.0101])
+        )
+        simulator = Simulator(station, context)
+        if configure:
+            ConfigureStationSimulator(simulator, station)
+            integrator = simulator.get_integrator()
+            assert integrator.get_fixed_step_mode()  # explicit Euler: no error control
+            assert integrator.get_maximum_step_size() == station.plant().time_step()
+        simulator.AdvanceTo(0.3)
+        integrator = simulator.get_integrator()
+        evaluations = integrator.get_num_derivative_evaluations()
+        steps = integrator.get_num_steps_taken()
+        if configure:  # one derivative per step, one step per plant step
+            assert evaluations <= steps + 1
+            assert steps <= round(0.3 / station.plant().time_step()) + 1
+        finals.append(context.get_continuous_state_vector().CopyToVector())
+        finals[-1] = np.r_[finals[-1], station.GetArmPositions(context, "panda_left")]
+    assert np.abs(finals[0][:-7]).max() > 1e-4  # the integral state did act
+    np.testing.assert_allclose(finals[1], finals[0], rtol=1e-6, atol=1e-9)
