@@ -655,6 +655,7 @@ def SimulatePlan(
     progress: bool = True,
     options: SimulationOptions | None = None,
     make_controller: Callable | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> SimulationResult:
     """Simulates ``plan`` to the end of its last segment and measures it.
 
@@ -667,11 +668,16 @@ def SimulatePlan(
         progress: show a progress bar over simulated time (tqdm).
         options: simulation options.
         make_controller: see :func:`MakeSimulationDiagram`.
+        warn: called with each of the trajectory source's warnings (what the paths cannot
+            do as the plan wants) before the run starts; they are also in the result.
     """
     if html is not None and meshcat is None:
         raise ValueError("an HTML replay needs a Meshcat")
     options = options or SimulationOptions()
     sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller)
+    if warn is not None:
+        for w in sim.promp_source.warnings():
+            warn(w)
     simulator = Simulator(sim.diagram)
     if options.integrator == "euler":
         ConfigureStationSimulator(simulator, sim.station)
@@ -696,7 +702,9 @@ def SimulatePlan(
         meshcat.StartRecording(set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
-    with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress) as bar:
+    bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
+    with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress,
+              bar_format=bar_format) as bar:  # fmt: skip
         for stop in sorted(stops):
             simulator.AdvanceTo(stop)
             for arm, at_board in gripper_events.get(stop, []):

@@ -120,3 +120,34 @@ def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     assert code == 130, err
     assert "bimanual: interrupted" in err and "Traceback" not in err, err
     assert not any(p.is_file() for p in tmp_path.rglob("*"))
+
+
+def test_version_is_the_package_version(capsys):
+    import bimanual
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"bimanual {bimanual.__version__}"
+
+
+@pytest.mark.parametrize(
+    "command", ["compare", "demo", "diagram", "map", "plan", "simulate", "task", "view"]
+)
+def test_every_command_describes_itself(command, capsys):
+    from bimanual.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    parser = sub.choices[command]
+    assert parser.description and len(parser.description) > 40
+
+
+def test_plan_says_what_it_plans_before_it_plans(tmp_path, capsys):
+    task = tmp_path / "t.yaml"
+    assert main(["task", "generate", "--kind", "drilling", "--seed", "4", "-o", str(task)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "p.json"
+    assert main(["plan", str(task), "--no-motion-check", "-o", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("planning 5 operations with ours (seed 0, motion check off)")
+    assert lines[1].startswith("planner ours, seed 0:")

@@ -6,7 +6,13 @@ from . import add_scenario_args, load_scenario_from_args, positive_float
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="simulate the workcell holding the board")
+    p = subparsers.add_parser(
+        "demo",
+        help="simulate the workcell holding the board",
+        description="Simulates the station alone: both arms hold the board at its initial "
+        "pose under gravity, and prints how still the board stays and the torques. "
+        "(`make demo` is the full demo: it plans and simulates the combined task.)",
+    )
     add_scenario_args(p)
     p.add_argument("--duration", type=positive_float, default=3.0, help="simulated time [s]")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")

@@ -26,7 +26,13 @@ HISTOGRAM_WIDTH = 40  # characters of the longest histogram bar
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("map", help="the motion performance map: build, info, show")
+    p = subparsers.add_parser(
+        "map",
+        help="the motion performance map: build, info, show",
+        description="The motion performance map (a voxel grid of reachable TCP poses "
+        "scored by manipulability and joint-limit distance, which ranks the planner's "
+        "grasps): build it into the cache or a file, print its counts, or show it.",
+    )
     sub = p.add_subparsers(dest="map_command", required=True, metavar="{build,info,show}")
 
     b = sub.add_parser("build", help="build the map and write it (default: the cache)")

@@ -48,6 +48,20 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def planning_line(name: str, task, seed: int, kwargs: dict) -> str:
+    """What is about to be planned, printed before the planner runs (it can take
+    minutes and prints nothing itself)."""
+    from ..planners import MOTION_CHECKED
+
+    check = ""
+    if name in MOTION_CHECKED:
+        params = kwargs.get("params")
+        on = params is None or bool(getattr(params, "motion_check", True))
+        check = ", motion check " + ("on" if on else "off")
+    return (f"planning {len(task)} operations with {name} (seed {seed}{check}); this can "
+            "take minutes")  # fmt: skip
+
+
 def summary(plan) -> str:
     s = plan.stats
     kinds: dict[str, int] = {}
@@ -94,6 +108,7 @@ def run(args) -> int:
     planner = get_planner(args.planner)
     kwargs = planner_call_kwargs(args.planner, not args.no_motion_check)
     scenario = load_scenario_from_args(args)
+    print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
     plan = planner(task, scenario, seed=args.seed, online=args.online, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),

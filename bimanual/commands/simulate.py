@@ -107,9 +107,12 @@ def load_or_plan(args, task, scenario, plan=None):
     except ImportError as e:  # the planners package cannot be imported
         raise PlanError(f"no planner available ({e}); give a plan with --plan") from None
     planner = get_planner(args.planner)
+    from .plan import planning_line
+
     motion_check = not getattr(args, "no_motion_check", False)
-    plan = planner(task, scenario, seed=args.seed,
-                   **planner_call_kwargs(args.planner, motion_check))  # fmt: skip
+    kwargs = planner_call_kwargs(args.planner, motion_check)
+    print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
+    plan = planner(task, scenario, seed=args.seed, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
         "name": args.scenario,
@@ -142,7 +145,8 @@ def run(args) -> int:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-    result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress)
+    result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress,
+                          warn=lambda w: print(f"warning: {w}", flush=True))  # fmt: skip
     m = result.metrics
     print(
         f"{args.task}: planner {plan.planner.get('name')}, {len(plan.segments)} segments, "
@@ -150,8 +154,6 @@ def run(args) -> int:
         f"({result.realtime_rate:.2f}x real time)"
     )
     print(metrics_table(m))
-    for warning in result.warnings:
-        print(f"warning: {warning}")
     if not m["success"]:
         print(f"FAILED: {m['reason']}")
     out = {k: _plain(v) for k, v in m.items()}

@@ -10,7 +10,12 @@ from ..core.tasks import TASK_KINDS, generate_task, load_task, save_task, task_t
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("task", help="generate or show a task of force operations")
+    p = subparsers.add_parser(
+        "task",
+        help="generate or show a task of force operations",
+        description="Generates a seeded cutting, drilling or combined task (the board and "
+        "its timed force operations) as YAML, or prints a task file as a table.",
+    )
     sub = p.add_subparsers(dest="task_command", required=True)
 
     gen = sub.add_parser(

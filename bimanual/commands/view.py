@@ -6,7 +6,13 @@ from . import add_scenario_args, load_scenario_from_args, publish_or_serve
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("view", help="show the workcell in Meshcat")
+    p = subparsers.add_parser(
+        "view",
+        help="show the workcell in Meshcat",
+        description="Shows the workcell (both arms holding the board at the scenario's "
+        "initial pose, the table and the obstacle) in Meshcat, or writes it as a static "
+        "HTML page with --html.",
+    )
     add_scenario_args(p)
     p.add_argument("--html", type=Path, default=None, help="write a static HTML page and exit")
     p.set_defaults(func=run)
