@@ -133,7 +133,8 @@ class SimulationOptions:
             WELD_SETTLE_S`).
         integrator: ``"euler"``: explicit Euler at the plant's step
             (:func:`bimanual.station.ConfigureStationSimulator`: exact for the station's
-            only continuous state, 1.4x faster on the demo's plan with the same metrics);
+            only continuous state, a third of the derivative evaluations, the same
+            metrics);
             ``"default"``: the Simulator's own (error-controlled RK3).
     """
 

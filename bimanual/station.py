@@ -468,8 +468,10 @@ def ConfigureStationSimulator(simulator, station: BimanualStation) -> None:
     measured state, is constant between the discrete plant's steps (and the commands
     change only at discrete updates), so one Euler step per plant step integrates it
     exactly (to rounding) with one derivative evaluation, where the Simulator's default,
-    error-controlled RK3, evaluates it at least three times and subdivides. On the demo's
-    plan every metric came out the same and the run 1.4x faster (BENCHMARKS.md)."""
+    error-controlled RK3, evaluates it three times per step (9,510 evaluations against
+    3,168 on bench_simulate's 6.3 s plan; the shipped scenario's ki is 0, so the integral
+    does not even act). Every metric comes out the same; the runs were 1.05-1.4x faster
+    on this project's host (BENCHMARKS.md)."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags
 
     ResetIntegratorFromFlags(simulator, "explicit_euler", float(station.plant().time_step()))
