@@ -344,6 +344,7 @@ def MakeSimulationDiagram(
     meshcat: Meshcat | None = None,
     options: SimulationOptions | None = None,
     make_controller: Callable | None = None,
+    collision_layer: bool = False,
 ) -> SimulationDiagram:
     """Builds the Diagram that simulates ``plan`` (module docstring).
 
@@ -355,6 +356,7 @@ def MakeSimulationDiagram(
         make_controller: ``make_controller(collision_model, options) -> System`` with the
             QPController's ports (default: the QPController); its ``{arm}.posture_desired``
             inputs are optional (connected when it has them).
+        collision_layer: draw the collision geometry in ``meshcat`` too.
 
     Raises:
         PlanError: the plan does not fit the workcell or its timeline is inconsistent.
@@ -374,7 +376,10 @@ def MakeSimulationDiagram(
 
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(
-        "station", MakeBimanualStation(scenario, meshcat=meshcat, grasps=station_grasps)
+        "station",
+        MakeBimanualStation(
+            scenario, meshcat=meshcat, grasps=station_grasps, collision_layer=collision_layer
+        ),
     )
     _check_workcell(plan, station, arm_instances)
     planner = builder.AddNamedSystem(
@@ -657,6 +662,7 @@ def SimulatePlan(
     options: SimulationOptions | None = None,
     make_controller: Callable | None = None,
     warn: Callable[[str], None] | None = None,
+    collision_layer: bool = False,
 ) -> SimulationResult:
     """Simulates ``plan`` to the end of its last segment and measures it.
 
@@ -669,13 +675,16 @@ def SimulatePlan(
         progress: show a progress bar over simulated time (tqdm).
         options: simulation options.
         make_controller: see :func:`MakeSimulationDiagram`.
+        collision_layer: record the collision geometry too (hidden by default; about a
+            third of a replay's size).
         warn: called with each of the trajectory source's warnings (what the paths cannot
             do as the plan wants) before the run starts; they are also in the result.
     """
     if html is not None and meshcat is None:
         raise ValueError("an HTML replay needs a Meshcat")
     options = options or SimulationOptions()
-    sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller)
+    sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller,
+                                collision_layer)  # fmt: skip
     if warn is not None:
         for w in sim.promp_source.warnings():
             warn(w)

@@ -199,6 +199,7 @@ class BimanualStation(Diagram):
         scenario: Scenario,
         meshcat: Meshcat | None = None,
         grasps: Mapping[str, Sequence[Grasp]] | None = None,
+        collision_layer: bool = False,
     ):
         super().__init__()
         scenario.validate()
@@ -334,6 +335,8 @@ class BimanualStation(Diagram):
             MeshcatVisualizer.AddToBuilder(
                 builder, scene_graph, meshcat, MeshcatVisualizerParams(prefix="visual")
             )
+            SetWorkcellCamera(meshcat)
+        if meshcat is not None and collision_layer:
             MeshcatVisualizer.AddToBuilder(
                 builder,
                 scene_graph,
@@ -459,6 +462,18 @@ class BimanualStation(Diagram):
         return self._plant.EvalBodyPoseInWorld(self._plant_context(root_context), self._board_body)
 
 
+# The default view: from the front (+x), a little to the right arm's side and above, at
+# the board: both arms side by side, neither hiding the other.
+CAMERA_IN_WORLD = np.array([1.9, -0.7, 1.1])
+CAMERA_TARGET_IN_WORLD = np.array([0.3, 0.0, 0.3])
+
+
+def SetWorkcellCamera(meshcat: Meshcat) -> None:
+    """Points ``meshcat``'s camera at the workcell (:data:`CAMERA_IN_WORLD`, looking at
+    :data:`CAMERA_TARGET_IN_WORLD`); a recording's HTML replay keeps it."""
+    meshcat.SetCameraPose(CAMERA_IN_WORLD, CAMERA_TARGET_IN_WORLD)
+
+
 def ConfigureStationSimulator(simulator, station: BimanualStation) -> None:
     """Sets ``simulator``'s integrator for a Diagram around ``station``: explicit Euler
     with the plant's time step as its largest step.
@@ -481,14 +496,20 @@ def MakeBimanualStation(
     scenario: Scenario,
     meshcat: Meshcat | None = None,
     grasps: Mapping[str, Sequence[Grasp]] | None = None,
+    collision_layer: bool = False,
 ) -> BimanualStation:
     """Builds the workcell Diagram.
 
     Args:
         scenario: the workcell (see :mod:`bimanual.scenario`).
-        meshcat: visualise in this Meshcat when given (library code never starts one).
+        meshcat: visualise in this Meshcat when given (library code never starts one),
+            its camera on the workcell (:func:`SetWorkcellCamera`).
+        collision_layer: also draw the collision geometry (hidden until shown in
+            Meshcat's controls). Off by default: in a recording it is about a third of the
+            replay's size.
         grasps: per arm name, the grasps whose welds to declare. Every declared weld is
             *active* in a new context: call :meth:`BimanualStation.SetActiveGrasps` to
             choose which ones hold.
     """
-    return BimanualStation(scenario, meshcat=meshcat, grasps=grasps)
+    return BimanualStation(scenario, meshcat=meshcat, grasps=grasps,
+                           collision_layer=collision_layer)  # fmt: skip

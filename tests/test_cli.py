@@ -26,6 +26,8 @@ def test_view_html_names_the_workcell(tmp_path):
         assert any(f"/drake/visual/{name}" in p for p in paths), name
     # Collision geometry is there too, hidden by default.
     assert any(p.startswith("/drake/collision/panda_left") for p in paths)
+    # The camera is set on the workcell (a page without SetCameraPose has no camera path).
+    assert "/Cameras/default" in meshcat_paths(out, root="/Cameras/")
 
 
 def test_demo_prints_measurements_and_writes_replay(tmp_path):
@@ -33,7 +35,10 @@ def test_demo_prints_measurements_and_writes_replay(tmp_path):
     proc = _run("demo", "--duration", "1.0", "--html", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "max board deviation [mm]" in proc.stdout
-    assert any("/drake/visual/board" in p for p in meshcat_paths(out))
+    paths = meshcat_paths(out)
+    assert any("/drake/visual/board" in p for p in paths)
+    # A recording leaves the collision layer out (a third of a replay's size).
+    assert not any(p.startswith("/drake/collision") for p in paths)
     assert out.stat().st_size > 100_000  # a recorded animation, not an empty page
 
 

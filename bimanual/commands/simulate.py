@@ -44,6 +44,9 @@ def add_parser(subparsers) -> None:
                         "are not played first)")  # fmt: skip
     p.add_argument("--meshcat", action="store_true", help="record the run into Meshcat")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
+    p.add_argument("--collision-layer", action="store_true",
+                   help="record the collision geometry too (hidden until shown; about a "
+                        "third of the replay's size)")  # fmt: skip
     p.add_argument("-o", "--output", type=Path, required=True, help="metrics JSON to write")
     p.add_argument("--log", type=Path, default=None, help="write the log (.npz) here")
     p.add_argument(
@@ -146,7 +149,8 @@ def run(args) -> int:
 
         meshcat = StartMeshcat()
     result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress,
-                          warn=lambda w: print(f"warning: {w}", flush=True))  # fmt: skip
+                          warn=lambda w: print(f"warning: {w}", flush=True),
+                          collision_layer=args.collision_layer)  # fmt: skip
     m = result.metrics
     print(
         f"{args.task}: planner {plan.planner.get('name')}, {len(plan.segments)} segments, "

@@ -29,7 +29,7 @@ def run(args) -> int:
     check_outputs({"--html": args.html}, inputs=[args.scenario_file])
     scenario = load_scenario_from_args(args)
     meshcat = StartMeshcat()
-    station = MakeBimanualStation(scenario, meshcat=meshcat)
+    station = MakeBimanualStation(scenario, meshcat=meshcat, collision_layer=True)
     context = station.CreateDefaultContext()
     X_WB = scenario.board.initial_pose()
     q0 = ArmConfigurationsForGrasps(station, X_WB, DefaultHoldGrasps(scenario))
