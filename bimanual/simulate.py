@@ -83,7 +83,7 @@ from .core.stability import check_stability
 from .core.tasks import Task
 from .io import atomic_write, atomic_write_text
 from .scenario import Scenario, load_scenario
-from .station import BimanualStation, MakeBimanualStation
+from .station import BimanualStation, ConfigureStationSimulator, MakeBimanualStation
 from .systems.force_sequencer import ForceSequencer
 from .systems.grasp_planner import OPEN_OPENING_M, GraspPlanner, PlanTimeline, TimelineOptions
 from .systems.hold_feedforward import HoldFeedforward
@@ -131,6 +131,11 @@ class SimulationOptions:
             the certificates to 0.01 N), and a weld's switch-on impulse lasts about 30 ms
             instead of 10 (the metrics leave 40 ms out, :data:`bimanual.core.metrics.
             WELD_SETTLE_S`).
+        integrator: ``"euler"``: explicit Euler at the plant's step
+            (:func:`bimanual.station.ConfigureStationSimulator`: exact for the station's
+            only continuous state, a third of the derivative evaluations, the same
+            metrics);
+            ``"default"``: the Simulator's own (error-controlled RK3).
     """
 
     timeline: TimelineOptions = field(default_factory=TimelineOptions)
@@ -145,8 +150,14 @@ class SimulationOptions:
     grasp_tolerance_m: float = 0.005
     grasp_tolerance_rad: float = 0.05
     plant_time_step_s: float | None = 0.002
+    integrator: str = "euler"
 
     def __post_init__(self) -> None:
+        if self.integrator not in ("euler", "default"):
+            raise ValueError(
+                "SimulationOptions.integrator must be 'euler' or 'default', "
+                f"got {self.integrator!r}"
+            )
         for name in ("control_period_s", "log_period_s", "progress_step_s", "board_edge_spacing_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"SimulationOptions.{name} must be positive")
@@ -333,6 +344,7 @@ def MakeSimulationDiagram(
     meshcat: Meshcat | None = None,
     options: SimulationOptions | None = None,
     make_controller: Callable | None = None,
+    collision_layer: bool = False,
 ) -> SimulationDiagram:
     """Builds the Diagram that simulates ``plan`` (module docstring).
 
@@ -344,6 +356,7 @@ def MakeSimulationDiagram(
         make_controller: ``make_controller(collision_model, options) -> System`` with the
             QPController's ports (default: the QPController); its ``{arm}.posture_desired``
             inputs are optional (connected when it has them).
+        collision_layer: draw the collision geometry in ``meshcat`` too.
 
     Raises:
         PlanError: the plan does not fit the workcell or its timeline is inconsistent.
@@ -363,7 +376,10 @@ def MakeSimulationDiagram(
 
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(
-        "station", MakeBimanualStation(scenario, meshcat=meshcat, grasps=station_grasps)
+        "station",
+        MakeBimanualStation(
+            scenario, meshcat=meshcat, grasps=station_grasps, collision_layer=collision_layer
+        ),
     )
     _check_workcell(plan, station, arm_instances)
     planner = builder.AddNamedSystem(
@@ -645,6 +661,8 @@ def SimulatePlan(
     progress: bool = True,
     options: SimulationOptions | None = None,
     make_controller: Callable | None = None,
+    warn: Callable[[str], None] | None = None,
+    collision_layer: bool = False,
 ) -> SimulationResult:
     """Simulates ``plan`` to the end of its last segment and measures it.
 
@@ -657,12 +675,22 @@ def SimulatePlan(
         progress: show a progress bar over simulated time (tqdm).
         options: simulation options.
         make_controller: see :func:`MakeSimulationDiagram`.
+        collision_layer: record the collision geometry too (hidden by default; about a
+            third of a replay's size).
+        warn: called with each of the trajectory source's warnings (what the paths cannot
+            do as the plan wants) before the run starts; they are also in the result.
     """
     if html is not None and meshcat is None:
         raise ValueError("an HTML replay needs a Meshcat")
     options = options or SimulationOptions()
-    sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller)
+    sim = MakeSimulationDiagram(plan, scenario, meshcat, options, make_controller,
+                                collision_layer)  # fmt: skip
+    if warn is not None:
+        for w in sim.promp_source.warnings():
+            warn(w)
     simulator = Simulator(sim.diagram)
+    if options.integrator == "euler":
+        ConfigureStationSimulator(simulator, sim.station)
     context = simulator.get_mutable_context()
     SetInitialConditions(sim, context)
     station = sim.station
@@ -684,7 +712,9 @@ def SimulatePlan(
         meshcat.StartRecording(set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
-    with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress) as bar:
+    bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
+    with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress,
+              bar_format=bar_format) as bar:  # fmt: skip
         for stop in sorted(stops):
             simulator.AdvanceTo(stop)
             for arm, at_board in gripper_events.get(stop, []):

@@ -26,6 +26,8 @@ def test_view_html_names_the_workcell(tmp_path):
         assert any(f"/drake/visual/{name}" in p for p in paths), name
     # Collision geometry is there too, hidden by default.
     assert any(p.startswith("/drake/collision/panda_left") for p in paths)
+    # The camera is set on the workcell (a page without SetCameraPose has no camera path).
+    assert "/Cameras/default" in meshcat_paths(out, root="/Cameras/")
 
 
 @pytest.mark.slow
@@ -34,7 +36,10 @@ def test_demo_prints_measurements_and_writes_replay(tmp_path):
     proc = _run("demo", "--duration", "1.0", "--html", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "max board deviation [mm]" in proc.stdout
-    assert any("/drake/visual/board" in p for p in meshcat_paths(out))
+    paths = meshcat_paths(out)
+    assert any("/drake/visual/board" in p for p in paths)
+    # A recording leaves the collision layer out (a third of a replay's size).
+    assert not any(p.startswith("/drake/collision") for p in paths)
     assert out.stat().st_size > 100_000  # a recorded animation, not an empty page
 
 
@@ -122,3 +127,34 @@ def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     assert code == 130, err
     assert "bimanual: interrupted" in err and "Traceback" not in err, err
     assert not any(p.is_file() for p in tmp_path.rglob("*"))
+
+
+def test_version_is_the_package_version(capsys):
+    import bimanual
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"bimanual {bimanual.__version__}"
+
+
+@pytest.mark.parametrize(
+    "command", ["compare", "demo", "diagram", "map", "plan", "simulate", "task", "view"]
+)
+def test_every_command_describes_itself(command, capsys):
+    from bimanual.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    parser = sub.choices[command]
+    assert parser.description and len(parser.description) > 40
+
+
+def test_plan_says_what_it_plans_before_it_plans(tmp_path, capsys):
+    task = tmp_path / "t.yaml"
+    assert main(["task", "generate", "--kind", "drilling", "--seed", "4", "-o", str(task)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "p.json"
+    assert main(["plan", str(task), "--no-motion-check", "-o", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("planning 5 operations with ours (seed 0, motion check off)")
+    assert lines[1].startswith("planner ours, seed 0:")

@@ -44,6 +44,9 @@ def add_parser(subparsers) -> None:
                         "are not played first)")  # fmt: skip
     p.add_argument("--meshcat", action="store_true", help="record the run into Meshcat")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
+    p.add_argument("--collision-layer", action="store_true",
+                   help="record the collision geometry too (hidden until shown; about a "
+                        "third of the replay's size)")  # fmt: skip
     p.add_argument("-o", "--output", type=Path, required=True, help="metrics JSON to write")
     p.add_argument("--log", type=Path, default=None, help="write the log (.npz) here")
     p.add_argument(
@@ -107,9 +110,12 @@ def load_or_plan(args, task, scenario, plan=None):
     except ImportError as e:  # the planners package cannot be imported
         raise PlanError(f"no planner available ({e}); give a plan with --plan") from None
     planner = get_planner(args.planner)
+    from .plan import planning_line
+
     motion_check = not getattr(args, "no_motion_check", False)
-    plan = planner(task, scenario, seed=args.seed,
-                   **planner_call_kwargs(args.planner, motion_check))  # fmt: skip
+    kwargs = planner_call_kwargs(args.planner, motion_check)
+    print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
+    plan = planner(task, scenario, seed=args.seed, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
         "name": args.scenario,
@@ -142,7 +148,9 @@ def run(args) -> int:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-    result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress)
+    result = SimulatePlan(plan, scenario, meshcat=meshcat, progress=not args.no_progress,
+                          warn=lambda w: print(f"warning: {w}", flush=True),
+                          collision_layer=args.collision_layer)  # fmt: skip
     m = result.metrics
     print(
         f"{args.task}: planner {plan.planner.get('name')}, {len(plan.segments)} segments, "
@@ -150,8 +158,6 @@ def run(args) -> int:
         f"({result.realtime_rate:.2f}x real time)"
     )
     print(metrics_table(m))
-    for warning in result.warnings:
-        print(f"warning: {warning}")
     if not m["success"]:
         print(f"FAILED: {m['reason']}")
     out = {k: _plain(v) for k, v in m.items()}
