@@ -149,6 +149,7 @@ def test_every_command_describes_itself(command, capsys):
     assert parser.description and len(parser.description) > 40
 
 
+@pytest.mark.slow
 def test_plan_says_what_it_plans_before_it_plans(tmp_path, capsys):
     task = tmp_path / "t.yaml"
     assert main(["task", "generate", "--kind", "drilling", "--seed", "4", "-o", str(task)]) == 0

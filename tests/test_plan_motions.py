@@ -46,6 +46,7 @@ def setting():
     return plan, workcell, run
 
 
+@pytest.mark.slow
 def test_a_carry_gets_continuous_joint_paths_that_keep_the_board_rigid(setting):
     plan, workcell, run = setting
     motions = run()
@@ -74,6 +75,7 @@ def test_a_carry_gets_continuous_joint_paths_that_keep_the_board_rigid(setting):
             np.testing.assert_allclose(X_fk, config.X_WB @ config.grasp[a].X_BG, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_holds_are_certified_at_the_chosen_joints(setting):
     _, workcell, run = setting
     motions = run()
@@ -87,6 +89,7 @@ def test_the_holds_are_certified_at_the_chosen_joints(setting):
     assert motions.stats["worst_utilisation"] <= 1.0
 
 
+@pytest.mark.slow
 def test_the_same_plan_gives_the_same_joint_paths(setting):
     _, _, run = setting
     a, b = run(), run()
@@ -96,6 +99,7 @@ def test_the_same_plan_gives_the_same_joint_paths(setting):
                 np.testing.assert_array_equal(s.path[f"q_{a_}"], t.path[f"q_{a_}"])
 
 
+@pytest.mark.slow
 def test_a_plan_without_a_joint_path_is_refused_naming_the_segment_and_arm(setting):
     _, _, run = setting
     strict = MotionParams(redundancy=RedundancyParams(floor_rad=0.6, margin_cap_rad=0.7))
