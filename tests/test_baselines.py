@@ -2,6 +2,7 @@
 planner interface: plans the independent checker accepts, joint paths, seeds, regrasps."""
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -119,7 +120,9 @@ def test_same_seed_same_plan():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["random", "greedy"])
 def test_random_and_greedy_plans_with_joint_paths_are_accepted(name):
-    plan = get_planner(name)(TWO_DRILLS, params=PATHS)
+    # Without the followed-carry trees (a carry whose straight following fails goes to
+    # the RRT at once): random sampling took 24 s with them, 15 s without.
+    plan = get_planner(name)(TWO_DRILLS, params=replace(PATHS, tree_attempts=0))
     report = validate_plan(plan)
     assert report.ok, report.problems
     assert plan.planner["name"] == name
