@@ -207,3 +207,19 @@ def test_bad_parameters_are_refused():
         RedundancyParams(max_step_rad=0.0)
     with pytest.raises(ValueError, match="floor_rad"):
         RedundancyParams(floor_rad=-0.1)
+
+
+def test_extra_q7_values_make_a_configuration_between_the_grid_values_a_node():
+    """A planner's joints whose q7 falls between the grid's values are a node exactly
+    when their q7 is passed (``q7_extra``), and not otherwise."""
+    from bimanual.motion.redundancy import _Layers
+
+    q = np.array([0.3, 0.4, -0.2, -1.9, 0.2, 2.0, 0.87])
+    X = kinematics.forward_kinematics(q)
+    grid = kinematics.sample_q7(RedundancyParams().num_q7)
+    assert np.abs(grid - q[6]).min() > 0.05
+    pieces = [Piece("p", [np.stack([X, X])])]
+    for extra, found in (((), False), ((q[6],), True)):
+        layers = _Layers(X, pieces, RedundancyParams().num_q7, False, extra)
+        d = np.nanmin(np.abs(layers.Q[1] - q).max(axis=1))
+        assert (d < 1e-6) == found, d

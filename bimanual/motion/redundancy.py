@@ -223,8 +223,13 @@ class _Layers:
     """The DAG of layers of one chain (module docstring): per layer its nodes, the piece,
     alternative and sample it belongs to, and its predecessors."""
 
-    def __init__(self, start, pieces: Sequence[Piece], num_q7: int, hand_flip: bool = False):
+    def __init__(self, start, pieces: Sequence[Piece], num_q7: int, hand_flip: bool = False,
+                 q7_extra: Sequence[float] = ()):  # fmt: skip
         self.q7 = kinematics.sample_q7(num_q7)
+        if len(q7_extra):
+            lo, hi = self.q7.min(), self.q7.max()
+            extra = np.clip(np.round(np.asarray(q7_extra, dtype=float), 6), lo, hi)
+            self.q7 = np.unique(np.concatenate([self.q7, extra]))
         J = len(self.q7)
         self.K = K = NUM_BRANCHES * J * (2 if hand_flip else 1)
         poses, fixed, meta, preds, jumps = [], [], [], [], []
@@ -457,6 +462,7 @@ def resolve_chain(
     *,
     collides: Collides | None = None,
     forbidden: Sequence[tuple[int, int, np.ndarray]] = (),
+    q7_extra: Sequence[float] = (),
 ) -> Chain:
     """One arm's joint path through ``pieces`` (module docstring).
 
@@ -469,6 +475,9 @@ def resolve_chain(
             collision check.
         forbidden: (piece, sample, q (7,)) nodes excluded (e.g. joints at which the caller
             found a hold unstable); piece -1 is the start.
+        q7_extra: values of q7 [rad] sampled besides the grid at every sample (e.g. those
+            of configurations a planner found, so that a tight configuration whose q7
+            falls between the grid's values is still a node).
 
     Raises:
         NoJointPath: no joint path exists (the motion, the sample and why).
@@ -478,19 +487,20 @@ def resolve_chain(
     params = params or RedundancyParams()
     t0 = time.perf_counter()
     try:
-        return _resolve(start, pieces, params, params.num_q7, collides, forbidden, t0)
+        return _resolve(start, pieces, params, params.num_q7, collides, forbidden, t0,
+                        q7_extra)  # fmt: skip
     except NoJointPath:
         if params.refine <= 1:
             raise
         # The finer grid's diagnosis stands (the coarse grid misses connections).
         return _resolve(start, pieces, params, params.num_q7 * params.refine, collides,
-                        forbidden, t0)  # fmt: skip
+                        forbidden, t0, q7_extra)  # fmt: skip
 
 
-def _resolve(start, pieces, params, num_q7, collides, forbidden, t0) -> Chain:
+def _resolve(start, pieces, params, num_q7, collides, forbidden, t0, q7_extra=()) -> Chain:
     import time
 
-    layers = _Layers(start, pieces, num_q7, params.hand_flip)
+    layers = _Layers(start, pieces, num_q7, params.hand_flip, q7_extra)
     floor = 0.0 if params.objective == "feasible" else params.floor_rad
     valid = layers.finite & (layers.fixed | (layers.margin >= floor))
     for piece, sample, q in forbidden:
