@@ -38,12 +38,17 @@ Cost (Eq. 21)
   :meth:`BimanualQP.solve`; none: no term), the cost
   ``k_p || N_a (qdot_a - v_post_a) ||^2`` with ``v_post = k_pg (q_post - q)`` (capped per
   joint at ``posture_speed_max``) and ``N_a = I - J_a^T (J_a J_a^T + mu^2 I)^-1 J_a``
-  (mu = 0.01) the projector onto the arm's self-motion, so that the term never competes
+  (mu = 0.1) the projector onto the arm's self-motion, so that the term does not compete
   with tracking: it moves the arm along its one-dimensional self-motion toward the
   joint trajectory the plan expects (the same IK branch, away from the joint limits and
   self-collisions the self-motion would otherwise drift into) and brings it to the
-  planned joint positions where the TCP path ends at their pose. The paper's QP has no
-  such term.
+  planned joint positions where the TCP path ends at their pose. Near a singularity
+  (sigma_min below about mu) the projector also passes the nearly singular direction,
+  in which tracking has almost no say: there the reference decides which way the
+  joints go. With mu = 0.01 an arm following a plan's joint path through sigma_min =
+  0.046 (the two-drill task's first carry) took the other wrist solution, joints 5 and
+  7 half a turn off, and its TCP left the path by 207 mm; with 0.1 it stays within
+  0.1 rad of the path. The paper's QP has no such term.
 
 Constraints (Eq. 22)
 --------------------
@@ -192,7 +197,7 @@ NUM_VARS = 2 * NUM_JOINTS + NUM_SLACK
 NUM_TUBE_ROWS = 24  # 6 axes x 2 arms x (upper, lower)
 NUM_COOP_ROWS = 6
 _EYE7 = np.eye(NUM_JOINTS)
-_POSTURE_DAMPING = 1e-4 * np.eye(6)  # lambda^2 of the posture term's null-space projector
+_POSTURE_DAMPING = 1e-2 * np.eye(6)  # mu^2 of the posture term's null-space projector
 _HELD_INDEX = {(): (), ("left",): (0,), ("right",): (1,), ("left", "right"): (0, 1)}
 SOLVERS = ("active_set", "osqp", "clarabel")
 _ACTIVE_TOL = 1e-4  # a row or bound within this (relative) of u is taken as active
