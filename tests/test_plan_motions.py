@@ -146,3 +146,53 @@ def test_a_board_turned_about_a_pivot_keeps_that_point_still_when_it_does_not_mo
     np.testing.assert_allclose(pivots[0], 0.0)
     np.testing.assert_allclose(pivots[1], 0.5 * p_B)
     assert len(pivots) == 4
+
+
+def test_the_edge_check_accepts_a_followable_plan_and_names_what_is_not(setting):
+    """motions_alone (the planner's edge check) passes the carry that plan_motions makes
+    executable, and names the segment and arm of one whose holds are out of reach."""
+    from bimanual.motion.plan_motions import motions_alone
+
+    plan, workcell, _ = setting
+    cache: dict = {}
+    assert motions_alone(plan.initial, plan.segments, workcell.collision, cache=cache) == []
+    n = len(cache)
+    assert motions_alone(plan.initial, plan.segments, workcell.collision, cache=cache) == []
+    assert len(cache) == n  # the second call is lookups only
+    far = plan.segments[0]
+    X = far.X_WB.copy()
+    X[0, 3] += 1.5  # 1.5 m further: neither arm reaches the goal
+    carry = type(far)(**{**far.__dict__, "X_WB": X})
+    failures = motions_alone(plan.initial, [carry], workcell.collision)
+    assert failures and {k for k, _, _ in failures} == {0}
+    assert all(f"the {arm} arm" in why for _, arm, why in failures)
+
+
+def test_a_reach_always_comes_in_along_a_straight_approach():
+    """No alternative lands from free space on the grasp itself: where no straight
+    approach is followable, the full one stays (and the chain fails on it, by name)."""
+    from bimanual.motion.paths import default_promp
+    from bimanual.motion.plan_motions import reach_path
+
+    task = generate_task("drilling", 0)
+    scenario = load_scenario()
+    workcell, _ = make_workcell(task, scenario)
+    plan = hold_plan(scenario, task)
+    X_WB = plan.initial.X_WB
+    X_WG = X_WB @ plan.initial.grasp["left"].X_BG
+    params = MotionParams()
+    for X_WBase in (workcell.X_WBase["left"], workcell.X_WBase["left"] @ _far()):
+        shape = reach_path(default_promp(), X_WB, X_WG, X_WG, retreat=True, approach=True,
+                           boxes=list(workcell.collision.boxes),
+                           board_size=np.asarray(workcell.collision.board_size), arm="left",
+                           params=params, X_WBase=X_WBase)  # fmt: skip
+        assert shape.approaches and all(len(X) > 1 for X in shape.approaches)
+        np.testing.assert_allclose(shape.approaches[0][-1], X_WG, atol=1e-12)
+        assert shape.retreat is not None and len(shape.retreat) > 1
+
+
+def _far() -> np.ndarray:
+    """A base 3 m away: nothing is followable from it."""
+    T = np.eye(4)
+    T[0, 3] = -3.0
+    return T

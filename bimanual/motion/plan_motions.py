@@ -8,7 +8,9 @@ moves between them into what the arms will do:
    smallest bell that keeps it clear of the static boxes (:func:`board_path`; between
    two poses one path, the reverse of the other order's); a reach backs the open hand off
    its released grasp along the approach axis, goes to the pre-grasp pose and moves in
-   (:func:`reach_path`).
+   (:func:`reach_path`; the longest straight retreat and approaches the arm can follow,
+   and never none: a hand that came from free space straight onto its grasp would sweep
+   its fingers through the board's edge between two samples).
    Paths are sampled about ``sample_m`` and ``sample_rad`` apart.
 2. **Joint paths** (:func:`bimanual.motion.redundancy.resolve_chain`): per arm, one chain
    through all its motions in the plan, so that the joints one motion ends at are those
@@ -19,14 +21,23 @@ moves between them into what the arms will do:
    imitation path of the TCP (either way round when the hand turns by more than
    ``turn_alternatives_rad``, with a detour along the board's normal that keeps the open
    hand clear of the board and the boxes) when a joint path along it connects them,
-   else the joints moving straight (its TCP path their forward kinematics). Node checks,
+   else the joints moving straight (its TCP path their forward kinematics), else a
+   joint-space RRT-Connect around the obstacles (OMPL, :func:`bimanual.core.rrt.
+   plan_path`, seeded by the segment). The IK grid of every chain also holds the q7 of
+   the planner's own configurations (``q7_extra`` of :func:`bimanual.motion.redundancy.
+   resolve_chain`), so a tight configuration found between the grid's values stays a
+   node. Node checks,
    lazily: collisions in the workcell's sphere model (the arm itself, the static boxes,
    the board except for a gripper at it, and the other arm once its chain is known) and
    the stability of every hold the arm's joints are in until its next motion (the
    stability LP with their torques, :func:`bimanual.core.stability.
    check_stability_batch`). Before the chains, every followed part is checked alone
-   with free ends (no collisions; cached), so that a plan's impossible motions are all
-   named at once.
+   with free ends (no collisions; cached), and every *stretch* of each arm (what it does
+   between two free-space moves: the approach into a grasp, the carries while it holds,
+   the retreat from the release) as one path with the node checks except the other arm
+   (:func:`motions_alone`, the planner's edge check), so that a plan's impossible
+   motions are named at once; the carries' pivots the stretches pass with are where
+   the chains start.
 3. **Timing**: each motion lasts the shortest time (at least ``min_motion_s``) that keeps
    every TCP within ``max_tcp_speed_m_s`` and ``max_tcp_rate_rad_s`` and every joint within
    ``joint_speed_scale`` of the Panda's velocity limits; the samples keep the paths' own
@@ -175,8 +186,8 @@ class ReachShape:
         retreat: TCP poses (n, 4, 4) backing off the released grasp (first: the grasp),
             or None.
         approaches: alternative straight approaches into the next grasp, (n_i, 4, 4) each
-            ending at the grasp (the longest first; the last the grasp pose alone), or
-            None when the reach parks the arm.
+            ending at the grasp (the longest first; the grasp pose alone only without an
+            approach distance), or None when the reach parks the arm.
         t_straight: nominal duration of the retreat and of the approach [s].
         park: the joints the reach ends at when it parks the arm (7,), else None.
         middle_inputs: what the middles are made from (:meth:`middles`).
@@ -420,17 +431,21 @@ def reach_path(
         return path.X[_pick_samples([path.X], dense)]
 
     # The retreat: the longest distance the arm can follow (a grasp near the workspace's
-    # edge may not allow backing off the whole way).
+    # edge may not allow backing off the whole way); none followable: the full one (the
+    # chain then fails on it, naming it).
     retreat_X, X_a = None, X_WG_start
     if retreat and d_full > 0:
-        for f in fractions:
-            X_off = _offset_back(X_WG_start, f * d_full)
+        for f in (*fractions, None):
+            X_off = _offset_back(X_WG_start, (f or 1.0) * d_full)
             X = straight_part(X_WG_start, X_off)
-            if inv is None or _followable(inv @ X, params):
+            if f is None or inv is None or _followable(inv @ X, params):
                 retreat_X, X_a = X, X_off
                 break
-    # The approaches: every distance the arm can follow, the grasp pose alone last (the
-    # chain takes the first one its collisions allow).
+    # The approaches: every distance the arm can follow (the chain takes the first one
+    # its collisions allow), at least the full one. A hand never comes from free space
+    # straight onto its grasp: its fingers would sweep through the board's edge between
+    # two samples, and in the simulation the controller's collision rows hold it off
+    # (measured: 16 mm short at the weld).
     approaches = None
     if approach:
         approaches = []
@@ -439,7 +454,10 @@ def reach_path(
                 X = straight_part(_offset_back(X_WG_goal, f * d_full), X_WG_goal)
                 if inv is None or _followable(inv @ X, params):
                     approaches.append(X)
-        approaches.append(np.asarray(X_WG_goal, float)[None])
+            if not approaches:
+                approaches.append(straight_part(_offset_back(X_WG_goal, d_full), X_WG_goal))
+        else:
+            approaches.append(np.asarray(X_WG_goal, float)[None])
     board = Box("board", board_size, X_WB)
     X_park = None if park is None else X_WG_goal
     return ReachShape(arm, np.asarray(X_WB, float), retreat_X, approaches, t_straight, park,
@@ -662,6 +680,69 @@ def carries_feasible(
     return cache[key]
 
 
+def motions_alone(
+    initial: Configuration,
+    segments: Sequence[Segment],
+    collision: WorkcellCollisionModel,
+    params: MotionParams | None = None,
+    *,
+    first: int = 0,
+    board_mass_kg: float = 0.0,
+    certify_wrenches: dict | None = None,
+    gripper=None,
+    tau_max: np.ndarray | None = None,
+    promp=None,
+    cache: dict | None = None,
+) -> list[tuple[int, str, str]]:
+    """The planner's edge check: each arm's *stretches* that the motions of
+    ``segments[first:]`` belong to, each resolved alone with free ends.
+
+    A stretch is what an arm does between two free-space moves: the approach into a grasp
+    (or the initial hold), every carry while it holds, the retreat from the release; its
+    joints are continuous, so its motions must connect. Each is resolved with the node
+    checks of :func:`plan_motions` except the other arm (the arm itself, the static boxes,
+    the board; with ``board_mass_kg`` > 0 the stability of the holds the stretch ends in,
+    the other arm at its configured joints). A carry whose board turning about its origin
+    fails is tried about its other pivots (:func:`carry_pivots`), as :func:`plan_motions`
+    does. Returns (segment, arm, reason) of the failures (necessary for
+    :func:`plan_motions` to succeed, not sufficient: the free-space middles and the arms
+    against each other are left to it), [] if none. Cached in ``cache`` (share it with
+    :func:`plan_motions`): a stretch checked once costs a lookup."""
+    return _stretches(initial, segments, collision, params or MotionParams(), first,
+                      board_mass_kg, certify_wrenches, gripper, tau_max, promp,
+                      {} if cache is None else cache)[0]  # fmt: skip
+
+
+def _stretches(initial, segments, collision, params, first, board_mass_kg, wrenches, gripper,
+               tau_max, promp, cache) -> tuple[list, dict[int, int]]:  # fmt: skip
+    """:func:`motions_alone`'s failures and the pivots (carry segment -> index into
+    :func:`carry_pivots`) with which the stretches pass."""
+    segments = list(segments)
+    pivots: dict[int, int] = {}
+    while True:
+        shapes = motion_shapes(initial, segments, collision, params, promp, cache, pivots)
+        checks = _Checks(initial, segments, shapes, collision, board_mass_kg, params,
+                         wrenches or {}, gripper, tau_max)  # fmt: skip
+        failures = []
+        for arm in ARMS:
+            failures += checks.stretches_failing(arm, first, cache)
+        failures.sort()
+        # A failing stretch turns the boards of all its carries about their next pivots
+        # (where the failure shows is not always the carry that causes it).
+        nxt, final = set(), []
+        for k, a, why, carries in failures:
+            more = [c for c in carries if pivots.get(c, 0) + 1 < len(
+                carry_pivots({x: np.eye(4) for x in segments[c].holding()}))]  # fmt: skip
+            if more:
+                nxt.update(more)
+            else:
+                final.append((k, a, why))
+        if final or not failures:
+            return final, pivots  # (a stretch that fails whatever the pivots fails)
+        for k in nxt:
+            pivots[k] = pivots.get(k, 0) + 1
+
+
 def shape_X_BG(shape: CarryShape, arm: str) -> np.ndarray:
     """The arm's grasp X_BG (4, 4) in a carry shape (its TCP over its board pose)."""
     return np.linalg.inv(shape.X_WB[0]) @ shape.X_WG[arm][0]
@@ -802,7 +883,12 @@ def plan_motions(
     carries = [k for k, s in enumerate(segments) if s.kind == "carry"]
     n_pivots = {k: len(carry_pivots({a: np.eye(4) for a in segments[k].holding()}))
                 for k in carries}  # fmt: skip
-    pivots: dict[int, int] = {}
+    # Each arm's stretches alone first (:func:`motions_alone`): their failures are final,
+    # and the pivots they pass with are where the chains start.
+    alone, pivots = _stretches(initial, segments, collision, params, 0, board_mass_kg,
+                               operation_wrenches, gripper, tau_max, promp, cache)  # fmt: skip
+    if alone:
+        raise MotionFailure(alone)
     rounds = 0
     while True:
         shapes = motion_shapes(initial, segments, collision, params, promp, cache, pivots)
@@ -897,6 +983,8 @@ class _Checks:
         self.thickness = float(collision.board_size[2])
         self.configs = [initial, *segments]
         self.chains = {a: _ArmChain(a, initial, segments, shapes, self.X_WBase[a]) for a in ARMS}
+        # The q7 of the planner's configurations where the arm holds: nodes besides the grid.
+        self.q7_extra = {a: self.q7_of(a, range(-1, len(segments))) for a in ARMS}
         self.resolved: dict = {}
         self.forbidden: dict[str, list] = {a: [] for a in ARMS}
         self.middles: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -912,27 +1000,134 @@ class _Checks:
                 table[k] = [c for c in range(k + 1, stop + 1) if self.configs[c].grasp[a]]
             self.holds_after[a] = table
 
+    def q7_of(self, arm: str, ks) -> tuple[float, ...]:
+        """The q7 of the arm in the configurations after segments ks and the segments
+        that follow them (-1: the initial): the planner's joints there (a reach's are
+        those of the grasp it reaches)."""
+        out = set()
+        for k in ks:
+            for c in self.configs[k + 1 : k + 3]:
+                out.add(round(float(np.asarray(c.q[arm], float)[6]), 6))
+        return tuple(sorted(out))
+
     # Checked alone ---------------------------------------------------------------------
 
-    def parts_alone(self, cache: dict) -> list[tuple[int, str, str]]:
-        """Every followed part of every arm checked alone, free ends, no collisions:
-        (segment, arm, reason) of those without a joint path (cached by their poses)."""
+    def parts_alone(self, cache: dict, first: int = 0) -> list[tuple[int, str, str]]:
+        """Every followed part of every arm (of segments ``first`` on) checked alone, free
+        ends, no collisions: (segment, arm, reason) of those without a joint path (cached
+        by their poses)."""
         out = []
         for arm, ch in self.chains.items():
             for piece, inf in zip(ch.pieces, ch.info, strict=True):
-                if inf.part == "park":
+                if inf.part == "park" or inf.segment < first:
                     continue
                 X = piece.alternatives[0]
-                key = ("alone", self.params.redundancy, _key(X))
+                extra = self.q7_of(arm, [inf.segment])
+                key = ("alone", self.params.redundancy, _key(X), extra)
                 if key not in cache:
                     try:
-                        resolve_chain(X[0], [Piece(piece.name, [X])], self.params.redundancy)
+                        resolve_chain(X[0], [Piece(piece.name, [X])], self.params.redundancy,
+                                      q7_extra=extra)  # fmt: skip
                         cache[key] = None
                     except NoJointPath as e:
                         cache[key] = e.reason
                 if cache[key] is not None:
                     out.append((inf.segment, arm, f"the {arm} arm: {piece.name}: {cache[key]}"))
         return sorted(out)
+
+    def stretches_failing(self, arm: str, first: int, cache: dict) -> list[tuple]:
+        """The arm's stretches (:func:`motions_alone`) with a motion of segment ``first``
+        or later, each resolved alone: (segment, arm, reason, the stretch's carry
+        segments) of those without a joint path (cached by what they depend on)."""
+        ch = self.chains[arm]
+        cuts = [p for p, pc in enumerate(ch.pieces) if pc.jump]
+        bounds = sorted({0, *cuts, len(ch.pieces)})
+        out = []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=False):
+            idx = list(range(a, b))
+            if not idx or ch.info[idx[-1]].segment < first:
+                continue
+            if all(ch.info[p].part == "park" for p in idx):
+                continue
+            key = self._stretch_key(arm, idx)
+            if key not in cache:
+                cache[key] = self._resolve_stretch(arm, idx)
+            if cache[key] is not None:
+                carries = sorted({ch.info[p].segment for p in idx if ch.info[p].part == "carry"})
+                out.append((*cache[key], tuple(carries)))
+        return out
+
+    def _stretch_key(self, arm: str, idx: list[int]) -> tuple:
+        import hashlib
+
+        ch = self.chains[arm]
+        h = hashlib.blake2b(digest_size=16)
+        start_jump = ch.pieces[idx[0]].jump
+        h.update(b"j" if start_jump else _key(ch.start))
+        ks = set()
+        for p in idx:
+            pc, inf = ch.pieces[p], ch.info[p]
+            h.update(inf.part.encode())
+            for X in pc.alternatives:
+                h.update(_key(X))
+            if pc.end_fixed is not None:
+                h.update(_key(pc.end_fixed))
+            ks.add(inf.segment)
+        if not start_jump:
+            ks.add(-1)
+        for k in sorted(ks):
+            shape = self.shapes.get(k)
+            if shape is not None:
+                h.update(_key(shape.X_WB))
+            for c in self.holds_after[arm].get(k, []) if self.mass > 0 else []:
+                cfg = self.configs[c]
+                h.update(_key(cfg.X_WB))
+                for x in ARMS:
+                    g = cfg.grasp[x]
+                    h.update(b"-" if g is None else _key(g.X_BG))
+                    h.update(_key(cfg.q[x]))
+                ops = list(cfg.operations) if getattr(cfg, "kind", None) == "operate" else []
+                h.update(repr(ops).encode())
+        return ("stretch", self.params, arm, self.mass, self._stretch_q7(arm, idx), h.digest())
+
+    def _stretch_q7(self, arm: str, idx: list[int]) -> tuple[float, ...]:
+        ch = self.chains[arm]
+        ks = {ch.info[p].segment for p in idx}
+        if not ch.pieces[idx[0]].jump:
+            ks.add(-1)
+        return self.q7_of(arm, sorted(ks))
+
+    def _resolve_stretch(self, arm: str, idx: list[int]) -> tuple[int, str, str] | None:
+        ch = self.chains[arm]
+        pieces = [ch.pieces[p] for p in idx]
+        offset = idx[0]
+        if pieces[0].jump:
+            start = panda.Q_READY  # any joints: a free-space move leads into the stretch
+        else:
+            start = ch.start
+
+        def check(pcs, alts, samples, q):
+            pcs = np.asarray(pcs)
+            bad = np.zeros(len(pcs), dtype=bool)
+            if pieces[0].jump:
+                on = pcs >= 0  # a free-space move reaches the stretch's start from anywhere
+            else:
+                on = np.ones(len(pcs), dtype=bool)
+            if not on.any():
+                return bad, ""
+            glob = np.where(pcs >= 0, pcs + offset, -1)
+            b, why = self._check(arm, glob[on], np.asarray(alts)[on], np.asarray(samples)[on],
+                                 np.asarray(q, float).reshape(-1, 7)[on])  # fmt: skip
+            bad[np.flatnonzero(on)] = b
+            return bad, why
+
+        try:
+            resolve_chain(start, pieces, self.params.redundancy, collides=check,
+                          q7_extra=self._stretch_q7(arm, idx))  # fmt: skip
+            return None
+        except NoJointPath as e:
+            k = ch.info[offset + e.piece].segment if e.piece >= 0 else ch.info[offset].segment
+            return (k, arm, f"the {arm} arm: {e}")
 
     def parts_failing(self, cache: dict) -> MotionFailure | None:
         alone = self.parts_alone(cache)
@@ -966,7 +1161,7 @@ class _Checks:
         try:
             self.resolved[arm] = resolve_chain(
                 ch.start, ch.pieces, self.params.redundancy, collides=self._checker(arm),
-                forbidden=self.forbidden[arm],
+                forbidden=self.forbidden[arm], q7_extra=self.q7_extra[arm],
             )  # fmt: skip
         except NoJointPath as e:
             k = -1 if e.piece < 0 else ch.info[e.piece].segment
@@ -997,7 +1192,16 @@ class _Checks:
         n_part = len(alts[max(alt, 0)])
         # The holds after the reach: checked at the end of its last piece (not its retreat).
         end = ((s >= n_part - 1) | (alt < 0)) & (inf.part != "retreat")
+        # The hand is at the board (its fingers around it, filtered against it) along a
+        # retreat and an approach, except where the free-space middle starts (the
+        # retreat's last sample) and ends (an approach's first, unless the approach is
+        # the grasp pose alone): there it is free and checked as free.
         at = np.full(n, inf.part in ("retreat", "approach"))
+        if n_part > 1 and alt >= 0:
+            if inf.part == "retreat":
+                at &= s < n_part - 1
+            elif inf.part == "approach":
+                at &= s > 0
         return X_WB, held, at, end, k
 
     def _other_joints(self, arm: str, k: int, part: str, s: np.ndarray) -> np.ndarray | None:
@@ -1071,6 +1275,8 @@ class _Checks:
         configuration's own joints)."""
         n = len(q_arm)
         out = np.zeros(n, dtype=bool)
+        if self.mass <= 0.0:  # no board mass given (the edge check without stability)
+            return out
         other = "right" if arm == "left" else "left"
         for c in self.holds_after[arm].get(k, []):
             cfg = self.configs[c]
@@ -1149,15 +1355,22 @@ class _Checks:
         inv = np.linalg.inv(self.X_WBase[arm])
         X_WB = shape.X_WB
 
+        # Where the approach is the grasp pose alone (no straight approach is free), the
+        # middle ends with the hand at its grasp: that sample is checked as at the board.
+        lands_at_grasp = (ch.info[land].part == "approach"
+                          and len(ch.pieces[land].alternatives[alt]) == 1)  # fmt: skip
+
         def collides(pieces, alts, samples, q):
             n = len(q)
             held = tuple(x for x in ARMS if x != arm and self.configs[k].grasp[x] is not None)
             q_o = self._other_joints(arm, k, "reach", np.zeros(n, int))
             known = q_o is not None
             q_o = q_o if known else np.repeat(panda.Q_READY[None], n, 0)
+            at = np.zeros(n, bool)
+            if lands_at_grasp:
+                at = np.all(np.abs(np.asarray(q, float) - q_b) < 1e-9, axis=1)
             worst, which = self._distances(arm, np.asarray(q, float), q_o, known,
-                                           np.repeat(X_WB[None], n, 0), held,
-                                           np.zeros(n, bool))  # fmt: skip
+                                           np.repeat(X_WB[None], n, 0), held, at)  # fmt: skip
             hit = worst < self.params.collision_margin_m
             return hit, (f"{which[int(np.argmax(hit))]}" if hit.any() else "")
 
@@ -1174,21 +1387,59 @@ class _Checks:
                 continue
             self.middle_kinds["imitation"] = self.middle_kinds.get("imitation", 0) + 1
             return middle.X[idx], q, middle.t[idx]
-        # The joints straight, timed by minimum jerk.
+        # The joints straight, else a joint-space RRT-Connect around the obstacles (the
+        # other arm and the board standing still), timed by minimum jerk along the path.
         step = 0.5 * self.params.redundancy.max_step_rad
         n = max(self.params.min_samples, int(np.ceil(np.abs(q_b - q_a).max() / step)) + 1)
         s = np.linspace(0.0, 1.0, n)
         q = q_a + s[:, None] * (q_b - q_a)
         hit, _ = collides(None, None, None, q)
+        kind = "joint"
         if hit.any():
-            return None
-        self.middle_kinds["joint"] = self.middle_kinds.get("joint", 0) + 1
+            q = self._rrt_middle(arm, k, q_a, q_b, step)
+            if q is None:
+                return None
+            hit, why = collides(None, None, None, q)
+            if hit.any():
+                return None
+            kind = "rrt"
+        self.middle_kinds[kind] = self.middle_kinds.get(kind, 0) + 1
         X = self.X_WBase[arm] @ kinematics.forward_kinematics(q)
-        T = max(1.0, float(np.abs(q_b - q_a).max()) / 0.5)
+        d = np.r_[0.0, np.cumsum(np.abs(np.diff(q, axis=0)).max(axis=1))]
+        T = max(1.0, float(d[-1]) / 0.5)
+        s = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(q))
         # Sample times so that s(t) is the minimum-jerk profile (t from its inverse).
         tt = np.linspace(0.0, 1.0, 2001)
         t = np.interp(s, minimum_jerk(tt), tt) * T
+        t = np.maximum.accumulate(t + 1e-9 * np.arange(len(t)))
         return X, q, t
+
+    def _rrt_middle(self, arm: str, k: int, q_a, q_b, step: float) -> np.ndarray | None:
+        """A collision-free joint path (m, 7) from q_a to q_b for reach k's free arm by
+        OMPL's RRT-Connect (:func:`bimanual.core.rrt.plan_path`, seeded by the segment),
+        resampled so that no joint moves by more than ``step`` between samples; None if
+        none is found within its check budget."""
+        from ..core.rrt import MotionPlanningError, MotionScene, RRTParams, plan_path
+
+        held = tuple(x for x in ARMS if x != arm and self.configs[k].grasp[x] is not None)
+        q_o = self._other_joints(arm, k, "reach", np.zeros(1, int))
+        q_o = panda.Q_READY if q_o is None else q_o[0]
+        X_BG = {h: np.asarray(self.configs[k].grasp[h].X_BG, float) for h in held}
+        scene = MotionScene.reach(self.collision, self.thickness, arm, q_o,
+                                  self.shapes[k].X_WB, held, X_BG,
+                                  self.params.collision_margin_m)  # fmt: skip
+        params = RRTParams(collision_margin_m=self.params.collision_margin_m, max_checks=4000)
+        try:
+            result = plan_path(scene, q_a, q_b, seed=k, params=params, what=f"segment {k}")
+        except MotionPlanningError:
+            return None
+        W = result.waypoints
+        rows = [W[:1]]
+        for a, b in zip(W[:-1], W[1:], strict=True):
+            m = max(1, int(np.ceil(np.abs(b - a).max() / step)))
+            s = np.linspace(0.0, 1.0, m + 1)[1:, None]
+            rows.append(a + s * (b - a))
+        return np.concatenate(rows)
 
     def verify_paths(self, segments: Sequence[Segment]) -> list[tuple[int, str, str]]:
         """Both arms together along every joint path: (segment, arm, reason) of the first
