@@ -12,11 +12,12 @@ seeded by the oracle, MTC, segments); the regrasps, the intermediate poses and t
 repeated searches. Target: at most 5 s per task.
 
 With ``--motion-check`` the planner plays each transition with the simulation's paths
-and QP (``PlannerParams(motion_check=True)``, :mod:`bimanual.planners.motion`), and the
-motion rejections are reported too.
+and QP (``PlannerParams(motion_check="rollout")``, :mod:`bimanual.planners.motion`);
+with ``--motion-check paths`` every motion gets a joint path (README, "Executable
+plans"); the motion rejections are reported too.
 
 Run: ``python benchmarks/bench_planner.py [--task combined] [--seeds 10] [--first 0]
-[--online] [--motion-check] [--max-replans N]``.
+[--online] [--motion-check [rollout|paths]] [--max-replans N]``.
 """
 
 from __future__ import annotations
@@ -49,7 +50,9 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first", type=int, default=0, help="first seed")
     ap.add_argument("--online", action="store_true")
-    ap.add_argument("--motion-check", action="store_true", help="PlannerParams.motion_check")
+    ap.add_argument("--motion-check", nargs="?", const="rollout", default="none",
+                    choices=("rollout", "paths", "none"),
+                    help="PlannerParams.motion_check (the flag alone: rollout)")  # fmt: skip
     ap.add_argument("--max-replans", type=int, default=None, help="PlannerParams.max_replans")
     args = ap.parse_args()
     params = PlannerParams(motion_check=args.motion_check)
@@ -60,7 +63,7 @@ def main() -> int:
     pmap = load_or_build_map()
     print(f"performance map ready in {time.perf_counter() - t:.1f} s (not timed below)")
     print(f"task {args.task}{' (online)' if args.online else ''}"
-          f"{' (motion check)' if args.motion_check else ''}")  # fmt: skip
+          f" (motion check {args.motion_check})")  # fmt: skip
     head = ("seed", 4), ("ops", 4), ("plan [s]", 9), ("cand", 6), ("search", 6), ("oracle", 6)
     head += ("interm", 6), ("regr", 4), ("poses", 5), ("replan", 6), ("worst u", 7), ("valid", 5)
     print(" ".join(f"{name:>{w}}" for name, w in head))
@@ -83,7 +86,7 @@ def main() -> int:
               f"{s['search_time_s']:>6.2f} {s['oracle_time_s']:>6.2f} "
               f"{s['intermediate_time_s']:>6.2f} {s['regrasps']:>4} {s['intermediates']:>5} "
               f"{s['replans']:>6} {s['worst_utilisation']:>7.3f} {str(ok):>5}")  # fmt: skip
-        if args.motion_check:
+        if args.motion_check != "none":
             print(f"     motion rejections: {len(s['motion_rejections'])}")
     if times:
         times = np.array(times)

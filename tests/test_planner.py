@@ -293,3 +293,27 @@ def test_motion_check_is_given_up_after_its_budget_and_the_plan_says_so():
     assert "not motion-checked" in plan.stats["motion_check_fallback"]
     assert len(plan.stats["motion_rejections"]) == 1
     assert "branch_repairs" in plan.stats
+
+
+def test_the_motion_check_is_named_and_true_and_false_keep_their_meaning():
+    assert PlannerParams().motion_check == "rollout"
+    assert PlannerParams(motion_check=True).motion_check == "rollout"
+    assert PlannerParams(motion_check=False).motion_check == "none"
+    assert PlannerParams(motion_check="paths").motion_check == "paths"
+    with pytest.raises(PlannerError, match="motion_check must be one of"):
+        PlannerParams(motion_check="joint")
+
+
+def test_a_banned_move_is_banned_wherever_its_two_candidates_meet():
+    """A motion that cannot be made between two configurations cannot be made at another
+    operation either: ban_move excludes it in every column pair holding both nodes (and
+    from the initial configuration, node 0, into the first column)."""
+    from bimanual.planners.ours import _Layers
+
+    layers = _Layers.__new__(_Layers)  # the columns only: ban_move needs nothing else
+    layers.cols, layers.initial = [np.array([0, 3, 5]), np.array([3, 5]), np.array([3, 5, 7])], 0
+    layers._banned, layers._pending = {}, set()
+    layers.ban_move(3, 5)
+    assert layers._banned == {1: {(1, 1)}, 2: {(0, 1)}} and layers._pending == {1, 2}
+    layers.ban_move(0, 3)
+    assert layers._banned[0] == {(0, 1)} and (0, 0) in layers._banned[1]

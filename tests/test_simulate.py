@@ -239,11 +239,11 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
     assert data["planner"] == "ours" and data["plan"] is None
     assert data["execution_time_s"] is not None and data["planning_time_s"] > 0
     assert data["success"] is True, data["reason"]
-    # The plan it simulated is our planner's with its defaults (the motion check on) and
+    # The plan it simulated is our planner's with its defaults (the rollout check) and
     # seed 0, as the library gives it, and it passes the plan checker.
     made = Plan.load(plan_out)
     assert made.planner["name"] == "ours" and made.planner["seed"] == 0
-    assert made.planner["params"]["motion_check"] is PlannerParams().motion_check is True
+    assert made.planner["params"]["motion_check"] == PlannerParams().motion_check == "rollout"
     expected = get_planner("ours")(load_task(task_path), seed=0)
     assert _plan_data(made) == _plan_data(expected)
     assert validate_plan(made).ok
@@ -254,7 +254,7 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
     argv[argv.index(str(plan_out))] = str(tmp / "unchecked_plan.json")
     assert main(argv) == 0
     unchecked = Plan.load(tmp / "unchecked_plan.json")
-    assert unchecked.planner["params"]["motion_check"] is False
+    assert unchecked.planner["params"]["motion_check"] == "none"
     assert unchecked.stats["motion_checked"] is False
 
 

@@ -43,9 +43,26 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-motion-check", action="store_true",
                    help="ours, ablation: plan without the motion check (faster; the motions "
                         "are not played first)")  # fmt: skip
+    p.add_argument("--motion-check", choices=("paths", "rollout", "none"), default=None,
+                   help="ours, ablation: how the motions are checked (default rollout; paths: "
+                        "every motion a joint path, README)")  # fmt: skip
     p.add_argument("--check", type=Path, metavar="PLAN", help="check a plan file and exit")
     add_scenario_args(p)
     p.set_defaults(func=run)
+
+
+def motion_check_choice(args) -> bool | str:
+    """The motion check the command line asks for (:func:`bimanual.planners.
+    planner_call_kwargs`): ``--motion-check`` if given, else off with
+    ``--no-motion-check``, else the default."""
+    choice = getattr(args, "motion_check", None)
+    if choice is not None:
+        if getattr(args, "no_motion_check", False) and choice != "none":
+            from ..planners import PlannerError
+
+            raise PlannerError("--no-motion-check and --motion-check disagree")
+        return choice
+    return not getattr(args, "no_motion_check", False)
 
 
 def planning_line(name: str, task, seed: int, kwargs: dict) -> str:
@@ -56,8 +73,8 @@ def planning_line(name: str, task, seed: int, kwargs: dict) -> str:
     check = ""
     if name in MOTION_CHECKED:
         params = kwargs.get("params")
-        on = params is None or bool(getattr(params, "motion_check", True))
-        check = ", motion check " + ("on" if on else "off")
+        mode = "rollout" if params is None else getattr(params, "motion_check", "rollout")
+        check = ", motion check " + ("off" if mode == "none" else mode)
     return (f"planning {len(task)} operations with {name} (seed {seed}{check}); this can "
             "take minutes")  # fmt: skip
 
@@ -106,7 +123,7 @@ def run(args) -> int:
     from ..planners import get_planner, planner_call_kwargs
 
     planner = get_planner(args.planner)
-    kwargs = planner_call_kwargs(args.planner, not args.no_motion_check)
+    kwargs = planner_call_kwargs(args.planner, motion_check_choice(args))
     scenario = load_scenario_from_args(args)
     print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
     plan = planner(task, scenario, seed=args.seed, online=args.online, **kwargs)

@@ -1,6 +1,6 @@
 """``bimanual simulate``: plan a task (or take a plan), simulate it, report its metrics.
 
-    bimanual simulate TASK.yaml [--plan plan.json] [--planner ours] [--seed N] [--no-motion-check]
+    bimanual simulate TASK.yaml [--plan plan.json] [--planner ours] [--seed N] [--motion-check MODE]
                       [--meshcat] [--html replay.html] -o metrics.json [--log run.npz]
 
 Without ``--plan`` the task is planned first (``--planner``, ``--seed``). The metrics
@@ -42,6 +42,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-motion-check", action="store_true",
                    help="ours, ablation: plan without the motion check (faster; the motions "
                         "are not played first)")  # fmt: skip
+    p.add_argument("--motion-check", choices=("paths", "rollout", "none"), default=None,
+                   help="ours, ablation: how the motions are checked (default rollout; paths: "
+                        "every motion a joint path, README)")  # fmt: skip
     p.add_argument("--meshcat", action="store_true", help="record the run into Meshcat")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
     p.add_argument("--collision-layer", action="store_true",
@@ -110,10 +113,9 @@ def load_or_plan(args, task, scenario, plan=None):
     except ImportError as e:  # the planners package cannot be imported
         raise PlanError(f"no planner available ({e}); give a plan with --plan") from None
     planner = get_planner(args.planner)
-    from .plan import planning_line
+    from .plan import motion_check_choice, planning_line
 
-    motion_check = not getattr(args, "no_motion_check", False)
-    kwargs = planner_call_kwargs(args.planner, motion_check)
+    kwargs = planner_call_kwargs(args.planner, motion_check_choice(args))
     print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
     plan = planner(task, scenario, seed=args.seed, **kwargs)
     plan.scenario = {

@@ -29,19 +29,19 @@ MOTION_CHECKED = ("ours", "ablation")
 """The planners that take ``PlannerParams.motion_check`` (:mod:`bimanual.planners.ours`)."""
 
 
-def planner_call_kwargs(name: str, motion_check: bool = True) -> dict:
-    """Keyword arguments of planner ``name``'s call for the command line's
-    ``--no-motion-check`` (``motion_check=False``): ``params`` without the motion check for
-    ours and the ablation; a PlannerError for the others (they have none)."""
-    if motion_check:
+def planner_call_kwargs(name: str, motion_check: bool | str = True) -> dict:
+    """Keyword arguments of planner ``name``'s call for the command line's motion-check
+    choice: True (the default check), False or ``"none"`` (``--no-motion-check``),
+    ``"paths"`` or ``"rollout"`` (``--motion-check``; ``PlannerParams.motion_check`` of
+    ours and the ablation); a PlannerError for the other planners (they have none)."""
+    if motion_check is True:
         return {}
     if name not in MOTION_CHECKED:
-        raise PlannerError(
-            f"--no-motion-check applies to {', '.join(MOTION_CHECKED)}, not to {name!r}"
-        )
+        flag = "--no-motion-check" if motion_check is False else "--motion-check"
+        raise PlannerError(f"{flag} applies to {', '.join(MOTION_CHECKED)}, not to {name!r}")
     from bimanual.planners.ours import PlannerParams
 
-    return {"params": PlannerParams(motion_check=False)}
+    return {"params": PlannerParams(motion_check="none" if motion_check is False else motion_check)}
 
 
 class PlannerError(BimanualError):

@@ -21,13 +21,32 @@ Pipeline (:func:`plan_task`):
    intermediates in an order the oracle found feasible.
 5. Every configuration gets its stability certificate(s), and segments their durations:
    a motion takes ``max(min_motion_s, distance / speed)``; fingers ``gripper_s``.
-6. The motion check (``PlannerParams.motion_check``, on by default;
-   :mod:`bimanual.planners.motion`): each transition is played with the simulation's own
-   paths and QP controller as it is built; a motion that does not arrive excludes the
-   move and the search goes on; the plan keeps the joints the arms arrive with. After
-   ``motion_check_budget`` rejections, or when they leave no path, planning goes on
-   without it (the plan's stats say so), and the finished plan's carries are put on the
-   arms' IK branches instead (:func:`bimanual.planners.motion.keep_branches`).
+6. The motion check (``PlannerParams.motion_check``), one of:
+
+   - ``"rollout"`` (the default; :mod:`bimanual.planners.motion`): each transition is
+     played with the simulation's own paths and QP controller as it is built; a motion
+     that does not arrive excludes the move and the search goes on; the plan keeps the
+     joints the arms arrive with. After ``motion_check_budget`` rejections, or when they
+     leave no path, planning goes on without it (the plan's stats say so), and the
+     finished plan's carries are put on the arms' IK branches instead
+     (:func:`bimanual.planners.motion.keep_branches`).
+   - ``"paths"``: plans executable by construction. Each transition's motions are
+     checked as it is built by :func:`bimanual.motion.plan_motions.motions_alone`
+     (every arm's *stretch*, approach, carries and retreat between two free-space moves,
+     resolved as one continuous joint path with free ends and the node checks of
+     collisions and stability; cached, so a rebuilt transition costs lookups); a
+     regrasp none of whose ``intermediate_attempts`` intermediates passes is excluded
+     in the oracle (every move that needs it), any other rejected move between two
+     candidates in every column pair where they meet (``_Layers.ban_move``). The
+     finished plan then gets its joint paths (:func:`bimanual.motion.plan_motions.
+     plan_motions`: one chain per arm, the free-space middles, both arms together, the
+     holds re-certified at the chosen joints); a failure there is a rejection too and
+     the search runs again. The plan's carries and reaches carry their joint paths
+     (``Segment.path``), which the simulation follows. After ``motion_check_budget``
+     rejections planning fails (NoPlanError with the last reason): there is no
+     fallback to unchecked plans. Today this plans few of the generated tasks
+     (README, "Executable plans"), hence not the default yet.
+   - ``"none"``: configurations only.
 
 The search
 ----------
@@ -132,6 +151,7 @@ from bimanual.core.plan import (
 )
 from bimanual.core.stability import check_stability
 from bimanual.core.tasks import Task
+from bimanual.motion.plan_motions import MotionParams
 from bimanual.planners import NoPlanError, PlannerError, raise_if_unresisted
 from bimanual.planners.motion import MotionCheckParams, MotionInfeasible
 
@@ -143,6 +163,9 @@ Q_REF = {"left": PARK, "right": PARK}  # the IK's tie-breaking reference of inte
 # it (the lower hand would have to come up under the hanging board, and the arm reaching
 # there hits the table), so no regrasp could start from it.
 INITIAL_GRASPS = {"left": ("+x", 0.0, "a"), "right": ("+y", -0.12, "a")}
+
+
+MOTION_CHECKS = ("paths", "rollout", "none")
 
 
 @dataclass(frozen=True)
@@ -162,17 +185,29 @@ class PlannerParams:
         reach_speed_m_s: nominal TCP speed of a reach.
         min_motion_s: shortest motion [s].
         gripper_s: time to open or close the fingers [s].
-        motion_check: play each transition's motions forward as the simulation makes
-            them (:func:`bimanual.planners.motion.rollout`) and exclude the moves they
-            rule out; the plan's joint positions are then the ones the arms arrive with.
-        motion: the motion check's parameters.
+        motion_check: how the plan's motions are made executable:
+            ``"paths"``: every carry and reach gets a redundancy-resolved
+            joint path (:func:`bimanual.motion.plan_motions.plan_motions`); each
+            transition's motions are checked alone as it is built
+            (:func:`~bimanual.motion.plan_motions.motions_alone`, cached, milliseconds)
+            and the finished plan's chains once; a move they reject is excluded and the
+            search runs again. No plan without joint paths is returned.
+            ``"rollout"`` (the default, until ``"paths"`` plans most tasks: README):
+            each transition's motions played forward as the simulation makes them
+            (:func:`bimanual.planners.motion.rollout`); the plan's joint positions are
+            the ones the arms arrive with (seconds per transition). ``"none"``:
+            configurations only (the simulation makes the motions). ``True`` and
+            ``False`` read as ``"rollout"`` and ``"none"``.
+        motion: the rollout check's parameters.
+        joint_paths: the joint paths' parameters (:class:`MotionParams`).
         intermediate_attempts: intermediates tried per regrasp when the motion check
             rejects them (each next one searched away from those rejected).
         motion_check_budget: rejected moves after which the motion check is given up
-            (a count, not a time, so that a seed gives the same plan on any machine; about
-            8 s of planning each): the search goes on without it (the moves it rejected
-            stay excluded), the plan is not motion-checked and says so
+            (a count, not a time, so that a seed gives the same plan on any machine).
+            ``"rollout"``: the search goes on without it (the moves it rejected stay
+            excluded), the plan is not motion-checked and says so
             (``stats["motion_checked"]``, ``stats["motion_check_fallback"]``).
+            ``"paths"``: planning fails (NoPlanError naming the last rejection).
         keep_branches: keep each arm on its IK branch through the plan's carries
             (:func:`bimanual.planners.motion.keep_branches`: a carry's goal joint
             positions become the goal pose's IK solution nearest to where the arm starts,
@@ -191,13 +226,22 @@ class PlannerParams:
     reach_speed_m_s: float = 0.15
     min_motion_s: float = 1.5
     gripper_s: float = 0.5
-    motion_check: bool = True
+    motion_check: str = "rollout"
     motion: MotionCheckParams = field(default_factory=MotionCheckParams)
+    joint_paths: MotionParams = field(default_factory=MotionParams)
     intermediate_attempts: int = 4
     motion_check_budget: int = 24
     keep_branches: bool = True
 
     def __post_init__(self):
+        check = self.motion_check
+        if check is True or check is False or check is None:
+            object.__setattr__(self, "motion_check", "rollout" if check else "none")
+        elif check not in MOTION_CHECKS:
+            raise PlannerError(
+                f"PlannerParams: motion_check must be one of {', '.join(MOTION_CHECKS)}, "
+                f"not {check!r}"
+            )
         if self.max_replans < 0 or self.table_seeds < 1 or self.table_yaws < 1:
             raise PlannerError(
                 "PlannerParams: max_replans must be >= 0, table_seeds and table_yaws >= 1"
@@ -580,6 +624,16 @@ class _Layers:
         self._banned.setdefault(h, set()).add((int(i), int(j)))
         self._pending.add(h)
 
+    def ban_move(self, u: int, v: int) -> None:
+        """Excludes the move from candidate u to candidate v (node ids, the initial
+        configuration's included) in every column pair where both appear: a motion that
+        cannot be made between two configurations cannot be made at another operation."""
+        for h, col in enumerate(self.cols):
+            prev = np.array([self.initial]) if h == 0 else self.cols[h - 1]
+            for i in np.flatnonzero(prev == u):
+                for j in np.flatnonzero(col == v):
+                    self.ban(h, int(i), int(j))
+
     def _apply_bans(self, h: int) -> None:
         for i, j in self._banned.get(h, ()):
             self._cost[h][i, j] = np.inf
@@ -683,6 +737,8 @@ class _Builder:
         self.workcell = workcell
         self.params = params
         self.segments: list[Segment] = []
+        self.column = 0  # the column whose transition is being built
+        self.origin: list[int] = []  # per segment, that column
 
     def _tcp(self, arm: str, q: np.ndarray) -> np.ndarray:
         return (self.workcell.X_WBase[arm] @ kinematics.forward_kinematics(q))[:3, 3]
@@ -716,6 +772,7 @@ class _Builder:
             intermediate=intermediate,
         )
         self.segments.append(seg)
+        self.origin.append(self.column)
         self.current = seg
 
     def move_to(self, config: Configuration, intermediate: bool = False) -> None:
@@ -801,8 +858,10 @@ def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after, chec
         except MotionInfeasible as e:
             last = e
             del builder.segments[mark:]
+            del builder.origin[mark:]
             builder.current = cur
             rejected.append(np.asarray(inter.X_WB, dtype=float))
+    last.intermediate = True  # every intermediate tried fails: the regrasp itself does
     raise last
 
 
@@ -917,7 +976,7 @@ def plan_task(
     """
     params = PlannerParams() if params is None else params
     kwargs = dict(seed=seed, online=online, performance_map=performance_map, name=name)
-    if not params.motion_check:
+    if params.motion_check != "rollout":
         return _plan_task(task, scenario, params=params, **kwargs)
     t0 = time.perf_counter()
     try:
@@ -927,7 +986,7 @@ def plan_task(
             raise
         failure = e
     first_s = time.perf_counter() - t0
-    plan = _plan_task(task, scenario, params=replace(params, motion_check=False), **kwargs)
+    plan = _plan_task(task, scenario, params=replace(params, motion_check="none"), **kwargs)
     plan.stats["planning_time_s"] += first_s
     plan.stats["motion_rejections"] = failure.motion_rejections
     plan.stats["motion_check_fallback"] = (
@@ -988,11 +1047,43 @@ def _plan_task(
     t = time.perf_counter()
     layers = _Layers(cs, cs.stable)
     t_search = time.perf_counter() - t
-    t_inter = 0.0
+    t_inter = t_paths = 0.0
+    paths_stats: dict = {}
+    edge = {"checks": 0, "motions": 0, "time_s": 0.0}
     motion_rejections: list[str] = []
     fallback = ""
     check = None
-    if params.motion_check:
+    paths_cache: dict = {}
+    by_id = {op.id: op for op in ops}
+    wrenches = {op.id: op.wrench_B() for op in ops}
+
+    def cert_op(c, op_id):
+        return certify(c, workcell, None if op_id is None else by_id[op_id])
+
+    if params.motion_check == "paths":
+        from bimanual.motion.plan_motions import MotionFailure, motions_alone, plan_motions
+
+        def check(builder: _Builder, first: int) -> None:
+            t_check = time.perf_counter()
+            try:
+                _edge_check(builder, first)
+            finally:
+                edge["checks"] += 1
+                edge["time_s"] += time.perf_counter() - t_check
+                edge["motions"] += sum(s.kind in ("carry", "reach")
+                                       for s in builder.segments[first:])  # fmt: skip
+
+        def _edge_check(builder: _Builder, first: int) -> None:
+            failures = motions_alone(
+                initial, builder.segments, workcell.collision, params.joint_paths,
+                first=first, board_mass_kg=task.board.mass_kg, certify_wrenches=wrenches,
+                gripper=workcell.gripper, tau_max=workcell.tau_max, cache=paths_cache,
+            )  # fmt: skip
+            if failures:
+                k, _, reason = failures[0]
+                raise MotionInfeasible(k, f"segment {k} ({builder.segments[k].kind}): {reason}")
+
+    elif params.motion_check == "rollout":
         from bimanual.planners.motion import MotionController, rollout
 
         controller = MotionController(workcell.collision, params.motion)
@@ -1032,13 +1123,47 @@ def _plan_task(
             builder = _Builder(initial, workcell, params)
             failed = _build(builder, oracle, cs, ops, nodes, index, params, check)
             t_inter += time.perf_counter() - t
+            if failed is None and params.motion_check == "paths":
+                # The whole plan's joint paths: one chain per arm (module doc, step 6).
+                t = time.perf_counter()
+                try:
+                    motions = plan_motions(
+                        initial, builder.segments, workcell.collision, task.board.mass_kg,
+                        cert_op, params.joint_paths,
+                        operation_wrenches=wrenches,
+                        gripper=workcell.gripper, tau_max=workcell.tau_max, cache=paths_cache,
+                    )  # fmt: skip
+                    paths_stats = motions.stats
+                except MotionFailure as e:
+                    k = max(e.segment, 0)
+                    inter = k < len(builder.segments) and builder.segments[k].intermediate
+                    h = builder.origin[k] if k < len(builder.origin) else 0
+                    failed = (h, f"the joint paths: {e.reason}", "regrasp" if inter else True)
+                t_paths += time.perf_counter() - t
             if failed is None:
                 break
             if failed[2]:
-                # The motion check rejected the move into column h: exclude that move.
+                # The motion check rejected the move into column h: exclude that move, or
+                # (a regrasp none of whose intermediates has motions) the regrasp.
                 h = failed[0]
-                layers.ban(h, pos[h - 1] if h else 0, pos[h])
+                if failed[2] == "regrasp":
+                    _exclude(oracle, layers, h, pos)
+                elif params.motion_check == "paths":
+                    layers.ban_move(nodes[h - 1] if h else layers.initial, nodes[h])
+                else:
+                    layers.ban(h, pos[h - 1] if h else 0, pos[h])
                 motion_rejections.append(f"{ops[h].id}: {failed[1]}")
+                if params.motion_check == "paths" and (
+                    len(motion_rejections) > params.motion_check_budget
+                ):
+                    err = NoPlanError(
+                        f"operation {ops[h].id!r}: the joint paths rejected "
+                        f"{len(motion_rejections)} moves without a plan whose every motion "
+                        f"has one (last: {failed[1]})",
+                        ops[h].id,
+                    )
+                    err.motion_rejections = motion_rejections
+                    raise err
                 if check is not None and len(motion_rejections) >= params.motion_check_budget:
                     check = None  # plan on without it (the moves it rejected stay banned)
                     fallback = (
@@ -1059,6 +1184,9 @@ def _plan_task(
             )
             err.motion_rejections = motion_rejections if motion_rejections else None
             raise err
+    plan_initial, plan_segments = initial, builder.segments
+    if params.motion_check == "paths":
+        plan_initial, plan_segments = motions.initial, motions.segments
     planning_time = time.perf_counter() - t0
     plan = Plan(
         task=task,
@@ -1066,8 +1194,8 @@ def _plan_task(
         w_min=workcell.gripper.wrench_box()[0],
         w_max=workcell.gripper.wrench_box()[1],
         tau_max=workcell.tau_max.copy(),
-        initial=initial,
-        segments=builder.segments,
+        initial=plan_initial,
+        segments=plan_segments,
         planner={
             "name": name,
             "online": bool(online),
@@ -1076,7 +1204,7 @@ def _plan_task(
         },  # fmt: skip
     )
     branch_repairs = 0
-    if params.keep_branches and check is None:
+    if params.keep_branches and params.motion_check != "paths" and check is None:
         from bimanual.planners.motion import keep_branches
 
         t = time.perf_counter()
@@ -1113,7 +1241,11 @@ def _plan_task(
         "replans": layers.solves - 1,
         "motion_rejections": motion_rejections,
         "motion_checked": check is not None,
+        "motion_check": params.motion_check if check is not None else "none",
         "motion_check_fallback": fallback,
+        "joint_paths_time_s": t_paths,
+        "joint_paths": paths_stats,
+        "edge_checks": edge,
         "branch_repairs": branch_repairs,
         "oracle_tables": len(oracle.tables),
         "regrasps_decided": oracle.checked(),
@@ -1141,8 +1273,12 @@ def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, ind
            check=None):  # fmt: skip
     """Appends the path's segments to ``builder``; (column, reason, whether the motion
     check failed) of a transition that fails, or None. ``check(builder, first)`` plays
-    the segments from ``first`` forward (:func:`bimanual.planners.motion.rollout`)."""
+    the segments from ``first`` forward (:func:`bimanual.planners.motion.rollout`, whose
+    arrival joints the configurations then take) or checks them alone (the joint paths:
+    the configurations keep theirs, :func:`plan_motions` chooses them afterwards)."""
+    arrival = check is not None and params.motion_check == "rollout"
     for m, n in enumerate(nodes):
+        builder.column = m
         target = candidate_configuration(cs, n)
         cur_n = nodes[m - 1] if m else 0
         if m == 0 or n != cur_n:
@@ -1154,8 +1290,8 @@ def _build(builder: _Builder, oracle: _Oracle, cs: CandidateSet, ops, nodes, ind
             except TransitionFailed as e:
                 return m, str(e), False
             except MotionInfeasible as e:
-                return m, e.reason, True
-        q = builder.current.q if check is not None else target.q
+                return m, e.reason, "regrasp" if getattr(e, "intermediate", False) else True
+        q = builder.current.q if arrival else target.q
         moved = any(not np.allclose(q[a], target.q[a], atol=1e-12) for a in ARMS)
         if moved:  # the joint positions the arms arrive with
             target = Configuration(target.X_WB, dict(target.grasp),
