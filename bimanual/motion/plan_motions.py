@@ -102,7 +102,12 @@ class MotionParams:
         turn_alternatives_rad: a reaching hand that turns by more than this gets both
             ways round.
         collision_margin_m: least signed distance of the checked pairs [m].
-        stability_limit: largest utilisation u of a hold at the chosen joints.
+        stability_limit: largest utilisation u of a hold at the chosen joints: 0.95,
+            the one-arm intermediates' margin (``IntersectionParams.margin``) for every
+            hold, since the simulated holds carry a few per cent more than the static
+            certificate (measured: a two-arm hold certified at 0.987 carried 1.029 of its
+            wrench box after the carry into it; one-arm holds at 0.93-0.95 carried
+            0.95-0.96).
         max_tcp_speed_m_s, max_tcp_rate_rad_s: TCP speed limits of the timing.
         joint_speed_scale: joint speed limit, as a fraction of the Panda's.
         min_motion_s, max_motion_s: shortest and longest motion [s].
@@ -119,7 +124,7 @@ class MotionParams:
     min_samples: int = 8
     turn_alternatives_rad: float = 2.0
     collision_margin_m: float = 0.01
-    stability_limit: float = 1.0
+    stability_limit: float = 0.95
     max_tcp_speed_m_s: float = 0.3
     max_tcp_rate_rad_s: float = 1.0
     joint_speed_scale: float = 0.35
