@@ -6,10 +6,11 @@ and simulated.
 
 Measured here: both plans succeed. Ours (two regrasps, planned in about 21 s with 6
 rejected moves) passes every check of the verdict, its grasps loaded to 0.95 of the box
-at most outside the welds' switch-on transients. The same task planned with the rollout check (the default) fails: along its
-first carry the right arm, following the carry's path from the plan's joint positions,
-runs into the limit of its joint 7 at 70 % of the motion, the TCPs leave their path by
-33.7 mm and a gripper carries 1.105 of its box (README, "Executable plans").
+at most outside the welds' switch-on transients. The same task planned with the rollout
+check (the default) fails: along its first carry the right arm, following the carry's
+path from the plan's joint positions, runs into the limit of its joint 7 at 70 % of the
+motion, the TCPs leave their path by 33.7 mm and a gripper carries 1.105 of its box
+(README, "Executable plans").
 """
 
 import numpy as np
