@@ -103,11 +103,13 @@ def test_ctrl_c_ends_without_a_traceback_and_leaves_nothing(tmp_path):
     import re
     import signal
 
+    from terminal import like_a_terminal
+
     out = tmp_path / "map.npz"
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
     proc = subprocess.Popen(
         [sys.executable, "-m", "bimanual.cli", "map", "build", "--workers", "2", "-o", str(out)],
-        stderr=subprocess.PIPE, env=env, start_new_session=True,
+        stderr=subprocess.PIPE, env=env, start_new_session=True, preexec_fn=like_a_terminal,
     )  # fmt: skip
     try:
         err = b""

@@ -496,12 +496,14 @@ def _start_spinning_comparison(tmp_path):
     import sys
     import time
 
+    from terminal import like_a_terminal
+
     marker = tmp_path / "worker.pid"
     env = {**os.environ, "BIMANUAL_TEST_MARKER": str(marker)}
     tests = str(Path(__file__).parent)
     proc = subprocess.Popen(
         [sys.executable, "-c", _SPIN, str(tmp_path / "out"), tests],
-        env=env, stderr=subprocess.PIPE, start_new_session=True,
+        env=env, stderr=subprocess.PIPE, start_new_session=True, preexec_fn=like_a_terminal,
     )  # fmt: skip
     for _ in range(1200):
         if marker.exists() and marker.read_text():
