@@ -34,7 +34,10 @@ the trajectory source's own paths.
 A plan that records ``planner["params"]["motion"]["manipulability"] = false`` (the
 ablation, :mod:`bimanual.planners.ablation`) is controlled without the QP's
 manipulability term: ``QPParams.k_manip`` = 0 in the options' QP parameters, whatever
-they set (:func:`PlanQPParams`; a ``make_controller`` gets these options too). The log
+they set (:func:`PlanQPParams`; a ``make_controller`` gets these options too). A plan
+whose carries and reaches are all joint paths is controlled with the posture projector
+damped more (``QPParams.posture_damping`` = 0.1 instead of 0.01, where the options leave
+it None; :mod:`bimanual.core.qp`). The log
 records the weight the controller used, ``qp_k_manip`` (nan: unknown, for a custom
 controller without a QP whose options give no QP parameters).
 
@@ -181,14 +184,34 @@ def PlanManipulability(plan: Plan) -> bool:
     return bool(motion.get("manipulability", True))
 
 
+JOINT_PATH_POSTURE_DAMPING = 0.1
+"""``QPParams.posture_damping`` where the simulation follows a plan's joint paths
+(:func:`PlanQPParams`, :mod:`bimanual.core.qp`'s docstring)."""
+
+
+def PlanFollowsJointPaths(plan: Plan) -> bool:
+    """Whether every carry and reach of the plan has a joint ``path`` (a plan made with
+    ``motion_check="paths"``, or a baseline's), and it has at least one."""
+    moves = [seg for seg in plan.segments if seg.kind in ("carry", "reach")]
+    return bool(moves) and all(seg.path is not None for seg in moves)
+
+
 def PlanQPParams(plan: Plan, qp_params: QPParams | None) -> QPParams | None:
     """The QP parameters a plan is simulated with: ``qp_params`` (None: the controller's
     defaults, :class:`QPParams`), with ``k_manip`` = 0 when the plan leaves the
-    manipulability term out (:func:`PlanManipulability`); None stays None when the term
-    is kept."""
-    if PlanManipulability(plan):
+    manipulability term out (:func:`PlanManipulability`), and ``posture_damping`` =
+    :data:`JOINT_PATH_POSTURE_DAMPING` where it is None and the plan's motions are joint
+    paths (:func:`PlanFollowsJointPaths`: the posture reference is then the path, and a
+    projector that passes the nearly singular direction lets it choose the wrist's way);
+    None stays None when nothing changes."""
+    changes = {}
+    if not PlanManipulability(plan):
+        changes["k_manip"] = 0.0
+    if PlanFollowsJointPaths(plan) and (qp_params is None or qp_params.posture_damping is None):
+        changes["posture_damping"] = JOINT_PATH_POSTURE_DAMPING
+    if not changes:
         return qp_params
-    return dataclasses.replace(QPParams() if qp_params is None else qp_params, k_manip=0.0)
+    return dataclasses.replace(QPParams() if qp_params is None else qp_params, **changes)
 
 
 @dataclass

@@ -17,12 +17,14 @@ from bimanual.core.collision import WorkcellCollisionModel
 from bimanual.core.demonstrations import minimum_jerk
 from bimanual.core.grasps import GripperModel, edge_grasp
 from bimanual.core.plan import ARMS, ArmGrasp, Configuration, Plan, Segment
-from bimanual.core.qp import QPParams
+from bimanual.core.qp import QPError, QPParams
 from bimanual.core.rrt import newton_ik
 from bimanual.core.tasks import BoardSpec, Operation, Task
 from bimanual.scenario import load_scenario
 from bimanual.simulate import (
+    JOINT_PATH_POSTURE_DAMPING,
     MakeSimulationDiagram,
+    PlanFollowsJointPaths,
     PlanManipulability,
     PlanQPParams,
     SimulatePlan,
@@ -373,6 +375,30 @@ def test_a_plan_without_the_manipulability_term_gets_k_manip_zero(scenario):
     assert PlanQPParams(plan, None) is None
     # The flag survives the plan file.
     assert not PlanManipulability(Plan.from_json(off.to_json()))
+
+
+def test_a_plan_of_joint_paths_gets_the_more_damped_posture_projector(scenario):
+    """Where every carry and reach is a joint path, the posture reference is that path and
+    the projector is damped with mu = 0.1 (core/qp.py); otherwise, and where the options
+    set mu, nothing changes."""
+    paths = carry_plan(scenario)
+    assert PlanFollowsJointPaths(paths)
+    assert PlanQPParams(paths, None).posture_damping == JOINT_PATH_POSTURE_DAMPING
+    sim = MakeSimulationDiagram(paths, scenario)
+    assert sim.controller.qp().params.posture_damping == JOINT_PATH_POSTURE_DAMPING
+    assert sim.controller.qp().params.d_safe == SimulationOptions().qp_params.d_safe
+    own = QPParams(posture_damping=0.03)
+    assert PlanQPParams(paths, own) is own
+    # A carry without its path (the rollout-checked planner's): the default projector.
+    unchecked = copy.deepcopy(paths)
+    next(seg for seg in unchecked.segments if seg.kind == "carry").path = None
+    assert not PlanFollowsJointPaths(unchecked)
+    assert PlanQPParams(unchecked, None) is None
+    assert MakeSimulationDiagram(unchecked, scenario).controller.qp().params.posture_damping is None
+    hold = hold_plan(scenario, Task(BoardSpec(), None, (DRILL,)))
+    assert not PlanFollowsJointPaths(hold)  # no motion at all
+    with pytest.raises(QPError, match="posture_damping"):
+        QPParams(posture_damping=0.0)
 
 
 def _controller(model, options):

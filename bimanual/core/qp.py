@@ -38,8 +38,8 @@ Cost (Eq. 21)
   :meth:`BimanualQP.solve`; none: no term), the cost
   ``k_p || N_a (qdot_a - v_post_a) ||^2`` with ``v_post = k_pg (q_post - q)`` (capped per
   joint at ``posture_speed_max``) and ``N_a = I - J_a^T (J_a J_a^T + mu^2 I)^-1 J_a``
-  (mu = 0.1) the projector onto the arm's self-motion, so that the term does not compete
-  with tracking: it moves the arm along its one-dimensional self-motion toward the
+  (mu = ``posture_damping``) the projector onto the arm's self-motion, so that the term
+  does not compete with tracking: it moves the arm along its one-dimensional self-motion toward the
   joint trajectory the plan expects (the same IK branch, away from the joint limits and
   self-collisions the self-motion would otherwise drift into) and brings it to the
   planned joint positions where the TCP path ends at their pose. Near a singularity
@@ -48,7 +48,11 @@ Cost (Eq. 21)
   joints go. With mu = 0.01 an arm following a plan's joint path through sigma_min =
   0.046 (the two-drill task's first carry) took the other wrist solution, joints 5 and
   7 half a turn off, and its TCP left the path by 207 mm; with 0.1 it stays within
-  0.1 rad of the path. The paper's QP has no such term.
+  0.1 rad of the path. Where the reference is not a path made for the TCP path (a
+  goal's IK solution), the leak costs tracking instead: the demo's rollout-checked plan
+  carried 35 mm off its path with 0.1 and 7.1 mm with 0.01. Hence mu = 0.01 by default
+  and 0.1 where the simulation follows a plan's joint paths
+  (:func:`bimanual.simulate.PlanQPParams`). The paper's QP has no such term.
 
 Constraints (Eq. 22)
 --------------------
@@ -197,7 +201,8 @@ NUM_VARS = 2 * NUM_JOINTS + NUM_SLACK
 NUM_TUBE_ROWS = 24  # 6 axes x 2 arms x (upper, lower)
 NUM_COOP_ROWS = 6
 _EYE7 = np.eye(NUM_JOINTS)
-_POSTURE_DAMPING = 1e-2 * np.eye(6)  # mu^2 of the posture term's null-space projector
+_EYE6 = np.eye(6)
+POSTURE_DAMPING = 0.01  # mu of the posture term's projector, by default (module docstring)
 _HELD_INDEX = {(): (), ("left",): (0,), ("right",): (1,), ("left", "right"): (0, 1)}
 SOLVERS = ("active_set", "osqp", "clarabel")
 _ACTIVE_TOL = 1e-4  # a row or bound within this (relative) of u is taken as active
@@ -245,6 +250,8 @@ class QPParams:
             acts only on the arms given a ``q_posture`` reference.
         posture_gain: k_pg, the posture velocity's gain toward the reference [1/s].
         posture_speed_max: cap of the posture velocity per joint [rad/s].
+        posture_damping: mu of the posture term's null-space projector [-] (module
+            docstring); None: 0.01.
         k_att: attractive gain of the APF toward the desired pose [1/s].
         v_att_max: caps of the attractive twist, (angular [rad/s], linear [m/s]).
         eta_rep: eta, repulsive gain of the APF [m^3/s]; 0 turns it off.
@@ -303,6 +310,7 @@ class QPParams:
     k_posture: float = 1e-2
     posture_gain: float = 1.0
     posture_speed_max: float = 0.5
+    posture_damping: float | None = None
     k_att: float = 2.0
     v_att_max: tuple[float, float] = (0.5, 0.25)
     eta_rep: float = 1e-4
@@ -344,6 +352,13 @@ class QPParams:
         nonneg = ("k_manip", "k_att", "eta_rep", "v_rep_max", "joint_margin", "d_safe")
         nonneg += ("coop_gain", "cache_margin", "collision_recovery_speed")
         nonneg += ("k_posture", "posture_gain", "posture_speed_max")
+        if self.posture_damping is not None and not (
+            np.isfinite(self.posture_damping) and self.posture_damping > 0
+        ):
+            raise QPError(
+                f"QPParams.posture_damping must be positive and finite or None, got "
+                f"{self.posture_damping}"
+            )
         for name in nonneg:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -1057,8 +1072,9 @@ class BimanualQP:
         idx = active[0] if len(active) == 1 else slice(None)
         J = self._J[idx]
         v = np.clip(p.posture_gain * (R[idx] - q[idx]), -p.posture_speed_max, p.posture_speed_max)
+        mu = POSTURE_DAMPING if p.posture_damping is None else p.posture_damping
         N = _EYE7 - np.swapaxes(J, -1, -2) @ np.linalg.solve(J @ np.swapaxes(J, -1, -2)
-                                                              + _POSTURE_DAMPING, J)  # fmt: skip
+                                                              + mu**2 * _EYE6, J)  # fmt: skip
         P = N @ N  # N is symmetric
         Pv = (P @ v[..., None])[..., 0]
         k2 = 2.0 * p.k_posture
