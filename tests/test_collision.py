@@ -413,15 +413,18 @@ def test_in_collision_matches_drake(model, drake_samples):
 # ---------------------------------------------------------------------------------------
 
 
-def test_pruned_distances_equal_brute_force(model):
-    rng = np.random.default_rng(7)
+@pytest.mark.parametrize("seed, openings", [(7, (0.01, 0.05)), (11, (0.05, 0.02))])
+def test_pruned_distances_equal_brute_force(model, seed, openings):
+    """Seed 11 holds a configuration whose closest self pair (link1-link8) is also the
+    pair of the upper bound: the bounds' rounding once pruned it (7.9 mm off)."""
+    rng = np.random.default_rng(seed)
     n = 400
     qL = rng.uniform(Q_MIN, Q_MAX, (n, 7))
     qR = rng.uniform(Q_MIN, Q_MAX, (n, 7))
     X_WB = random_board_poses(rng, n)
-    D = model.min_distances(qL, qR, X_WB, "left", (0.01, 0.05))
-    cL, r, body = C.arm_spheres(qL, model.X_WBase["left"], 0.01)
-    cR, _, _ = C.arm_spheres(qR, model.X_WBase["right"], 0.05)
+    D = model.min_distances(qL, qR, X_WB, "left", openings)
+    cL, r, body = C.arm_spheres(qL, model.X_WBase["left"], openings[0])
+    cR, _, _ = C.arm_spheres(qR, model.X_WBase["right"], openings[1])
     rr = r[:, None] + r[None, :]
     lr = np.linalg.norm(cL[:, :, None] - cR[:, None], axis=-1) - rr
     base = (body[:, None] == 0) & (body[None, :] == 0)
@@ -436,8 +439,27 @@ def test_pruned_distances_equal_brute_force(model):
         np.testing.assert_allclose(D[f"{arm}_self"], expected, rtol=0, atol=1e-14)
     for margin in (-0.02, 0.0, 0.03, 0.1):
         expected = np.min(np.stack(list(D.values())), axis=0) < margin
-        got = model.in_collision(qL, qR, X_WB, "left", (0.01, 0.05), margin=margin)
+        got = model.in_collision(qL, qR, X_WB, "left", openings, margin=margin)
         np.testing.assert_array_equal(got, expected)
+
+
+def test_distances_with_a_cutoff_are_exact_below_it(model):
+    """min_distances(cutoff=c): every class closer than c exactly as without the cutoff,
+    every other at or above c (what the joint paths' node check relies on)."""
+    rng = np.random.default_rng(11)
+    n = 300
+    qL = rng.uniform(Q_MIN, Q_MAX, (n, 7))
+    qR = rng.uniform(Q_MIN, Q_MAX, (n, 7))
+    X_WB = random_board_poses(rng, n)
+    exact = model.min_distances(qL, qR, X_WB, "right", (0.05, 0.02))
+    for cutoff in (0.0, 0.01, 0.05):
+        cut = model.min_distances(qL, qR, X_WB, "right", (0.05, 0.02), cutoff=cutoff)
+        assert list(cut) == list(exact)
+        for name, d in exact.items():
+            below = d < cutoff
+            np.testing.assert_allclose(cut[name][below], d[below], rtol=0, atol=1e-12, err_msg=name)
+            assert np.all(cut[name][~below] >= cutoff - 1e-12), name
+        assert any((d < 0.01).any() for d in exact.values())  # the sample has close pairs
 
 
 def test_holding_arm_gripper_does_not_collide_with_its_board(model):

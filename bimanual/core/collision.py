@@ -138,6 +138,7 @@ SPHERE_BODY = np.array([b for b, spheres in enumerate(COLLISION_SPHERES.values()
 #: Body name of each sphere.
 SPHERE_LINK_NAMES: tuple[str, ...] = tuple(BODY_NAMES[b] for b in SPHERE_BODY)
 NUM_SPHERES = len(SPHERE_RADII)  # 66
+_PRUNE_SLACK = 1e-9  # [m] added to the exact minima's pruning thresholds (rounding)
 
 
 def _bounding_spheres() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1297,6 +1298,10 @@ class WorkcellCollisionModel:
             p_k = best.reshape(-1)
             e, d = self._sphere_pair_pass(Pf, n_k, p_k, threshold.reshape(-1))
             threshold = np.minimum(threshold, self._class_min(n, n_k, p_k, e, d))
+            # The threshold is the distance of a sphere pair, whose bounds may round a
+            # few ulps above it: without the slack that pair itself could be pruned
+            # (seen: a link1-link8 pair 7.9 mm closer than the minimum reported).
+            threshold = threshold + _PRUNE_SLACK
         n_k, p_k = np.nonzero(lower <= threshold[:, self._bp_local])
         e, d = self._sphere_pair_pass(Pf, n_k, p_k, threshold[n_k, self._bp_local[p_k]])
         out[:, self._ss_cols] = self._class_min(n, n_k, p_k, e, d)
@@ -1358,7 +1363,7 @@ class WorkcellCollisionModel:
         return out.reshape(*lead, len(self.pair_classes))
 
     def min_distances(
-        self, q_left, q_right, X_WB=None, held_by=(), finger_openings=None
+        self, q_left, q_right, X_WB=None, held_by=(), finger_openings=None, *, cutoff=np.inf
     ) -> dict[str, np.ndarray]:
         """Minimum signed distance of each pair class, per configuration.
 
@@ -1373,11 +1378,15 @@ class WorkcellCollisionModel:
             held_by: the arm(s) holding the board (their gripper bodies are not checked
                 against it).
             finger_openings: see the class docstring [m].
+            cutoff: distances below it are exact; a class at least this far apart may
+                report any value at or above it (its sphere pairs are pruned against
+                it, as in :meth:`in_collision`: about 1.9x faster for batches of a
+                few hundred configurations at 1 cm) [m].
 
         Returns:
             {class name: (...,) signed distance [m]}, in the order of pair_classes.
         """
-        D = self._distances(q_left, q_right, X_WB, held_by, finger_openings, np.inf)
+        D = self._distances(q_left, q_right, X_WB, held_by, finger_openings, float(cutoff))
         return {name: D[..., i] for i, name in enumerate(self.pair_classes)}
 
     def in_collision(
