@@ -654,7 +654,7 @@ def carries_feasible(
             w = tuple(thickness if a in held else OPEN_OPENING_M for a in ARMS)
             park = np.repeat(panda.Q_READY[None], len(sel), 0)
             qL, qR = (q[sel], park) if arm == "left" else (park, q[sel])
-            D = collision.min_distances(qL, qR, X_WB, held, w)
+            D = collision.min_distances(qL, qR, X_WB, held, w, cutoff=params.collision_margin_m)
             worst = np.full(len(sel), np.inf)
             for cls, d in D.items():
                 if cls.startswith(arm + "_"):
@@ -1234,7 +1234,8 @@ class _Checks:
             h = tuple(x for x in ARMS if (x in held and x != arm) or (x == arm and flag))
             w = tuple(self.thickness if x in h else OPEN_OPENING_M for x in ARMS)
             qL, qR = (qa[m], q_other[m]) if arm == "left" else (q_other[m], qa[m])
-            D = self.collision.min_distances(qL, qR, X_WB[m], h, w)
+            D = self.collision.min_distances(qL, qR, X_WB[m], h, w,
+                                             cutoff=self.params.collision_margin_m)  # fmt: skip
             wm = np.full(int(m.sum()), np.inf)
             cm = np.full(int(m.sum()), "", dtype=object)
             for cls, d in D.items():
