@@ -46,19 +46,6 @@ from ..core.plan import ARMS
 NQ = 7
 
 
-def hold_torques(q: np.ndarray, w_G: np.ndarray) -> np.ndarray:
-    """tau = J(q)^T [R_BaseG m; R_BaseG f] [N m] for w_G = [m; f] (6,) in the TCP frame.
-
-    Args:
-        q: joint positions (7,) [rad].
-        w_G: the wrench the gripper applies, in G about the TCP [N m, N].
-    """
-    X, J = kinematics.pose_and_jacobian(np.asarray(q, dtype=float))
-    R = X[:3, :3]
-    w = np.asarray(w_G, dtype=float)
-    return J.T @ np.r_[R @ w[:3], R @ w[3:]]
-
-
 class HoldFeedforward(LeafSystem):
     """J^T w feed-forward for both arms (module docstring).
 
