@@ -353,9 +353,11 @@ def test_hold_wrenches_are_continuous(planner):
     assert np.abs(np.diff(W, axis=0)).max() < 1.0
 
 
-def test_hold_feedforward_gives_the_torques_of_the_hold(plan):
-    """J^T w of the least-norm wrenches equals bimanual.hold.HoldFeedforwardTorques, and the
-    outputs are discrete state, refreshed at initialisation and every period."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_hold_feedforward_gives_the_torques_of_the_hold(plan, compiled):
+    """J^T w of the least-norm wrenches equals bimanual.hold.HoldFeedforwardTorques (the
+    plant's own Jacobians), compiled or with numpy, and the outputs are discrete state,
+    refreshed at initialisation and every period."""
     scenario = load_scenario()
     config = plan.initial
     names = dict(zip(ARMS, scenario.arms, strict=True))
@@ -367,7 +369,7 @@ def test_hold_feedforward_gives_the_torques_of_the_hold(plan):
         station, RigidTransform(config.X_WB), grasps, {names[a]: config.q[a] for a in ARMS}
     )
     w = least_norm_hold_wrenches(config, plan.task.board.mass_kg)
-    ff = HoldFeedforward(period_s=0.01)
+    ff = HoldFeedforward(period_s=0.01, compiled=compiled)
     context = ff.CreateDefaultContext()
     for arm in ARMS:
         ff.GetInputPort(f"{arm}.state").FixValue(context, np.r_[config.q[arm], np.zeros(7)])
@@ -378,6 +380,25 @@ def test_hold_feedforward_gives_the_torques_of_the_hold(plan):
     for arm in ARMS:
         tau = ff.GetOutputPort(f"{arm}.feedforward_torque").Eval(context)
         assert tau == pytest.approx(expected[names[arm]], abs=1e-9)
+
+
+def test_the_compiled_hold_torques_equal_the_numpy_jacobian_transpose():
+    """_kernels.hold_torques against kinematics.pose_and_jacobian over random joints and
+    wrenches, across the joint ranges."""
+    from bimanual.core import _kernels, kinematics
+    from bimanual.core.panda import Q_MAX, Q_MIN
+    from bimanual.systems.hold_feedforward import DH_TABLE
+
+    rng = np.random.default_rng(3)
+    q = rng.uniform(Q_MIN, Q_MAX, (200, 7))
+    w = rng.normal(scale=10.0, size=(200, 6))
+    out = np.empty((200, 7))
+    _kernels.hold_torques(q, w, DH_TABLE, out)
+    X, J = kinematics.pose_and_jacobian(q)
+    R = X[:, :3, :3]
+    w_base = np.hstack([np.einsum("nij,nj->ni", R, w[:, :3]), np.einsum("nij,nj->ni", R, w[:, 3:])])
+    expected = np.einsum("nji,nj->ni", J, w_base)
+    assert np.abs(out - expected).max() < 1e-11 * max(1.0, np.abs(expected).max())
 
 
 def test_box_weighted_hold_wrenches_balance_the_board_smoothly():

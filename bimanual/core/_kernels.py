@@ -14,6 +14,9 @@ which stays the reference (the tests compare the two):
   tube, collision, cooperation, joint bounds);
 - :func:`qp_solve`: the QP ``min 0.5 x^T G x + g^T x`` s.t. ``L <= M x <= U`` by the dual
   active-set method of Goldfarb and Idnani (1983), then the check of the solution.
+- :func:`hold_torques`: ``J(q)^T [R m; R f]`` of the hold feed-forward
+  (:meth:`bimanual.systems.hold_feedforward.HoldFeedforward.CalcTorques`, with
+  ``kinematics.pose_and_jacobian``).
 
 For one configuration the cost of the numpy versions is the number of numpy calls
 (about a microsecond each); these loops do the same arithmetic without them. Their
@@ -198,6 +201,67 @@ def tracker_frames(
             dt += e * e
         worst = max(worst, D_arm + math.sqrt(dt) + math.sqrt(0.5 * dR) * board_radius)
     return worst
+
+
+@_njit
+def hold_torques(q, w, dh, out):
+    """tau = J(q)^T [R m; R f] (n, 7) [N m] into ``out`` for joints q (n, 7) [rad] and
+    wrenches w (n, 6) = [m; f] in the TCP frame [N m, N]; J and R those of the TCP in the
+    arm's base (``kinematics.pose_and_jacobian``, rows [angular; linear]). ``dh`` (7, 4):
+    per joint (cos alpha, sin alpha, a, d); then the flange and the hand: row 7 =
+    (cos yaw, sin yaw, D_FLANGE, D_HAND_TCP) (``kinematics._chain``)."""
+    z = np.empty((7, 3))
+    o = np.empty((7, 3))
+    c0 = np.empty(3)
+    c1 = np.empty(3)
+    c2 = np.empty(3)
+    b1 = np.empty(3)
+    b2 = np.empty(3)
+    p = np.empty(3)
+    for n in range(q.shape[0]):
+        for k in range(3):
+            c0[k] = 1.0 if k == 0 else 0.0
+            c1[k] = 1.0 if k == 1 else 0.0
+            c2[k] = 1.0 if k == 2 else 0.0
+            p[k] = 0.0
+        for i in range(7):
+            ca, sa, a, d = dh[i, 0], dh[i, 1], dh[i, 2], dh[i, 3]
+            c = math.cos(q[n, i])
+            s = math.sin(q[n, i])
+            for k in range(3):
+                b1[k] = ca * c1[k] + sa * c2[k]
+                b2[k] = ca * c2[k] - sa * c1[k]
+                p[k] += a * c0[k]
+            for k in range(3):
+                x0 = c * c0[k] + s * b1[k]
+                c1[k] = c * b1[k] - s * c0[k]
+                c0[k] = x0
+                c2[k] = b2[k]
+                p[k] += d * c2[k]
+                z[i, k] = c2[k]
+                o[i, k] = p[k]
+        cy, sy, d_fl, d_tcp = dh[7, 0], dh[7, 1], dh[7, 2], dh[7, 3]
+        # The TCP: its rotation's columns and origin (the flange's z is L7's).
+        r0 = np.empty(3)
+        r1 = np.empty(3)
+        for k in range(3):
+            r0[k] = cy * c0[k] + sy * c1[k]
+            r1[k] = cy * c1[k] - sy * c0[k]
+            p[k] += (d_fl + d_tcp) * c2[k]
+        m_b = np.empty(3)
+        f_b = np.empty(3)
+        for k in range(3):
+            m_b[k] = r0[k] * w[n, 0] + r1[k] * w[n, 1] + c2[k] * w[n, 2]
+            f_b[k] = r0[k] * w[n, 3] + r1[k] * w[n, 4] + c2[k] * w[n, 5]
+        for i in range(7):
+            d0 = p[0] - o[i, 0]
+            d1 = p[1] - o[i, 1]
+            d2 = p[2] - o[i, 2]
+            v0 = z[i, 1] * d2 - z[i, 2] * d1
+            v1 = z[i, 2] * d0 - z[i, 0] * d2
+            v2 = z[i, 0] * d1 - z[i, 1] * d0
+            out[n, i] = (z[i, 0] * m_b[0] + z[i, 1] * m_b[1] + z[i, 2] * m_b[2]
+                         + v0 * f_b[0] + v1 * f_b[1] + v2 * f_b[2])  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------

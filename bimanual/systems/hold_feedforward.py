@@ -40,10 +40,18 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
-from ..core import kinematics
+from ..core import _kernels, kinematics, panda
 from ..core.plan import ARMS
 
 NQ = 7
+
+# The chain's constants for the compiled kernel (_kernels.hold_torques).
+DH_TABLE = np.vstack(
+    [
+        np.column_stack([np.cos(panda.DH_ALPHA), np.sin(panda.DH_ALPHA), panda.DH_A, panda.DH_D]),
+        [np.cos(panda.HAND_YAW), np.sin(panda.HAND_YAW), panda.D_FLANGE, panda.D_HAND_TCP],
+    ]
+)
 
 
 class HoldFeedforward(LeafSystem):
@@ -51,10 +59,14 @@ class HoldFeedforward(LeafSystem):
 
     Args:
         period_s: update period [s].
+        compiled: the compiled kernel (:func:`bimanual.core._kernels.hold_torques`,
+            about 100x faster than the numpy forward kinematics and Jacobian for two
+            arms) or numpy; None: compiled where numba is installed.
     """
 
-    def __init__(self, period_s: float = 0.01):
+    def __init__(self, period_s: float = 0.01, compiled: bool | None = None):
         super().__init__()
+        self._compiled = _kernels.AVAILABLE if compiled is None else bool(compiled)
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
         self._period_s = float(period_s)
@@ -87,6 +99,11 @@ class HoldFeedforward(LeafSystem):
         active = np.flatnonzero(np.any(w != 0.0, axis=1))
         if len(active):
             q = np.array([self._state_ports[ARMS[i]].Eval(context)[:NQ] for i in active])
+            if self._compiled:  # the same arithmetic without numpy's per-call cost
+                tau = np.empty((len(active), NQ))
+                _kernels.hold_torques(q, np.ascontiguousarray(w[active]), DH_TABLE, tau)
+                out[active] = tau
+                return out.reshape(-1)
             X, J = kinematics.pose_and_jacobian(q)  # one batched call for the holding arms
             R = X[:, :3, :3]
             w_Base = np.hstack(
