@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from bimanual.planners import NoPlanError
     from bimanual.planners.ours import PlannerParams, plan_task
 
-    print(machine_info("drake", "numpy", "numba"))
+    print(machine_info("numba"))
     print(f"code: {Path(bimanual.__file__).resolve().parents[1]}")
     for kind, seed in tasks:
         t0 = time.perf_counter()
