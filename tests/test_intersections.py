@@ -59,6 +59,9 @@ def recheck(ctx, res, params):
             if c.grasp[a] is not None:
                 X_WTcp = ctx.X_WBase[a] @ K.forward_kinematics(c.q[a])
                 np.testing.assert_allclose(X_WTcp, X @ c.grasp[a].X_BG, atol=1e-6)
+                # The joint paths' floors: off the joint limits, away from singularities.
+                assert K.joint_limit_distance(c.q[a]) >= params.limit_floor_rad - 1e-9
+                assert K.min_singular_value(c.q[a]) >= params.sigma_floor
         w = [ctx.thickness if c.grasp[a] is not None else I.OPEN_FINGER_OPENING for a in ARMS]
         D = ctx.collision.min_distances(
             c.q["left"],
@@ -377,3 +380,40 @@ def test_shared_hold_condition_is_necessary(ctx, X0):
     corner = (grasp("+x", 0.14, "a"), grasp("+y", 0.24, "a"))
     assert I.shared_hold_possible(light, *corner, 0.05)
     assert not I.shared_hold_possible(ctx, *corner, 0.05)
+
+
+def test_a_hand_that_cannot_back_off_its_grasp_is_refused(ctx, table):
+    """The pre-grasp check (Feasibility, 4) only removes poses, never adds one; where it
+    passes, the open hand backed off the grasp (the IK solution nearest the grasp's) is
+    clear of everything, checked here without the evaluator; and it does refuse some
+    takes that the grasp alone allows (a hand under a low board, its wrist over the
+    table)."""
+    import dataclasses
+
+    params = table.params
+    assert params.pregrasp_m > 0.0
+    bare = I.HangTable(ctx, "left", G_L, table.X_WB, Q_PARK,
+                       dataclasses.replace(params, pregrasp_m=0.0))  # fmt: skip
+    grasps = edge_grasp_candidates((0.60, 0.40, 0.02))
+    refused = 0
+    for g in grasps[::3]:
+        with_pre = table.take(g, table.holds)
+        without = bare.take(g, bare.holds)
+        assert not np.any(with_pre & ~without)
+        refused += int(np.sum(without & ~with_pre))
+        for i in np.flatnonzero(with_pre)[:3]:
+            X_WB = table.X_WB[i]
+            inv = np.linalg.inv(ctx.X_WBase["right"])
+            q_g, ok = K.best_ik(inv @ X_WB @ g.X_BG, ctx.q7_samples, Q_PARK["right"])
+            assert ok
+            X_pre = X_WB @ g.X_BG
+            X_pre[:3, 3] -= params.pregrasp_m * X_pre[:3, 2]
+            q_pre, ok = K.best_ik(inv @ X_pre, ctx.q7_samples, q_g, tie_rtol=1.0)
+            assert ok
+            q_l, ok = K.best_ik(np.linalg.inv(ctx.X_WBase["left"]) @ X_WB @ G_L.X_BG,
+                                ctx.q7_samples, Q_PARK["left"])  # fmt: skip
+            D = ctx.collision.min_distances(q_l, q_pre, X_WB, held_by=("left",),
+                                            finger_openings=(ctx.thickness,
+                                                             I.OPEN_FINGER_OPENING))  # fmt: skip
+            assert min(float(d) for d in D.values()) >= params.collision_margin
+    assert refused > 0

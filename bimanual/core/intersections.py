@@ -34,7 +34,13 @@ goes from grasp ``other_before`` to ``other_after`` (either may be None):
 1. (holder g_h, other ``other_before``), both holding (the board was carried there);
 2. the holder alone, the other arm parked at ``other_before`` (or at its start
    configuration, not parked, if there is no ``other_before``);
-3. (holder g_h, other ``other_after``), both holding.
+3. (holder g_h, other ``other_after``), both holding;
+4. the straight retreat and approach: with ``pregrasp_m`` > 0, the other arm's open hand
+   backed off ``other_before`` and ``other_after`` by ``pregrasp_m`` along their approach
+   axes (z_G), the holder alone, collision-free (the board included), with the IK
+   solution nearest the grasp's (:func:`pregrasp`; a hand that can take a grasp but not
+   come to it, e.g. from below a low board with its wrist over the table, is refused
+   here rather than by the motions).
 
 Physics of the seeds
 --------------------
@@ -194,6 +200,20 @@ class IntersectionParams:
         min_improvement: decrease of D that counts as an improvement [m^2].
         max_evaluations: board poses evaluated at most, seeds included [-].
         lam: lambda of the MTC objective (Eq. 15) [1/m^2].
+        limit_floor_rad: IK solutions nearer a joint limit than this do not count [rad]:
+            the joint paths' floor (``RedundancyParams.floor_rad``); measured on cutting
+            seed 0, an intermediate whose holder was nearer its limits left no joint path
+            out of it (the carry's next sample out of reach).
+        sigma_floor: IK solutions whose smallest singular value of the TCP Jacobian is
+            below this do not count [m or rad per rad]: measured on cutting seed 0, a
+            holder at sigma_min 0.028 (its wrist at the edge of its reach) had no IK 3 mm
+            along the carry out of the intermediate.
+        pregrasp_m: how far the open hand backs off a grasp it releases or takes, whose
+            pose must be collision-free (Feasibility, 4); 0: not checked [m]. The
+            default is the shortest straight retreat and approach the motions use (3/8
+            of ``PathOptions.approach_distance_m``): measured on the generated tasks,
+            about a third of the regrasps the joint paths rejected had every approach
+            start in the table (a hand grasping a low board from below).
     """
 
     rho: float = 0.3
@@ -218,10 +238,16 @@ class IntersectionParams:
     min_improvement: float = 1e-5
     max_evaluations: int = 2000
     lam: float = 1.0
+    pregrasp_m: float = 0.03
+    limit_floor_rad: float = 0.08
+    sigma_floor: float = 0.05
 
     def __post_init__(self):
         positive = ("rho", "sigma", "lam")
         non_negative = (
+            "pregrasp_m",
+            "limit_floor_rad",
+            "sigma_floor",
             "collision_margin",
             "board_clearance",
             "cone",
@@ -504,15 +530,41 @@ class HoldStep:
             fixed configuration).
         parked: arms placed at a grasp with open fingers that do not hold the board
             (their grippers are not checked against the board).
+        near: per arm, a grasp whose IK solution (at the same pose) is the reference of
+            this step's IK for the arm, which then takes the nearest solution (a
+            pre-grasp reached by a straight motion from its grasp, :func:`pregrasp`).
     """
 
     label: str
     grasp: Mapping[str, Grasp | None]
     place: Mapping[str, Grasp | None]
     parked: tuple[str, ...] = ()
+    near: Mapping[str, Grasp] = field(default_factory=dict)
 
     def holding(self) -> tuple[str, ...]:
         return tuple(a for a in ARMS if self.grasp.get(a) is not None)
+
+
+def pregrasp(grasp: Grasp, distance_m: float) -> Grasp:
+    """The open hand's pose ``distance_m`` back from ``grasp`` along its approach axis
+    z_G (before it takes the grasp, after it lets go), as a grasp of its own id."""
+    X = np.array(grasp.X_BG)
+    X[:3, 3] -= distance_m * X[:3, 2]
+    return Grasp(f"{grasp.id}@-{distance_m:g}", X, grasp.edge, grasp.s, grasp.flip)
+
+
+def pregrasp_steps(holder: str, holder_grasp: Grasp, grasps, distance_m: float) -> list:
+    """The holder alone while the other arm's open hand is backed off each of
+    ``grasps`` (None entries skipped) by ``distance_m`` (Feasibility, 4); [] if 0."""
+    other = _other(holder)
+    if not distance_m > 0.0:
+        return []
+    return [
+        HoldStep(f"{holder} alone, {other} off {g.id}", {holder: holder_grasp, other: None},
+                 {holder: holder_grasp, other: pregrasp(g, distance_m)}, near={other: g})
+        for g in grasps
+        if g is not None
+    ]  # fmt: skip
 
 
 class _Evaluator:
@@ -532,16 +584,35 @@ class _Evaluator:
         g_W = np.array([0.0, 0.0, -ctx.g])
         self.g_base = {a: ctx.X_WBase[a][:3, :3].T @ g_W for a in ARMS}
 
-    def ik(self, arm: str, grasp: Grasp, idx: np.ndarray) -> np.ndarray:
-        """IK of (arm, grasp) at candidates idx (computed where not yet); ok (len(idx),)."""
+    def ik(self, arm: str, grasp: Grasp, idx: np.ndarray, near: Grasp | None = None):
+        """IK of (arm, grasp) at candidates idx (computed where not yet); ok (len(idx),).
+        With ``near``, the solution nearest the IK of (arm, near) at the same pose (none
+        where that has none)."""
         key = (arm, grasp.id)
         if key not in self._ik:
             self._ik[key] = (np.full((self.n, NUM_JOINTS), np.nan), np.zeros(self.n, bool))
         q, done = self._ik[key]
         todo = idx[~done[idx]]
         if todo.size:
-            X_BaseG = np.linalg.inv(self.ctx.X_WBase[arm]) @ self.X[todo] @ grasp.X_BG
-            q[todo], _ = kinematics.best_ik(X_BaseG, self.ctx.q7_samples, self.q_ref[arm])
+            floor = self.params.limit_floor_rad
+            inv = np.linalg.inv(self.ctx.X_WBase[arm])
+            if near is None:
+                q[todo], _ = kinematics.best_ik(inv @ self.X[todo] @ grasp.X_BG,
+                                                self.ctx.q7_samples, self.q_ref[arm],
+                                                min_limit_distance=floor)  # fmt: skip
+            else:
+                has = todo[self.ik(arm, near, todo)]
+                if has.size:
+                    q[has], _ = kinematics.best_ik(inv @ self.X[has] @ grasp.X_BG,
+                                                   self.ctx.q7_samples,
+                                                   self._ik[(arm, near.id)][0][has],
+                                                   tie_rtol=1.0,
+                                                   min_limit_distance=floor)  # fmt: skip
+            if self.params.sigma_floor > 0.0:
+                bad = todo[np.all(np.isfinite(q[todo]), axis=-1)]
+                if bad.size:
+                    low = kinematics.min_singular_value(q[bad]) < self.params.sigma_floor
+                    q[bad[low]] = np.nan
             done[todo] = True
         return np.all(np.isfinite(q[idx]), axis=-1)
 
@@ -630,13 +701,18 @@ class _Evaluator:
         then each step's collisions."""
         alive = alive.copy()
         limit = 1.0 - self.params.margin
+        holds = set()  # the holds checked (stability depends on the holders alone)
         for step in sorted(steps, key=lambda st: len(st.holding())):
             for arm in ARMS:
                 grasp = step.place.get(arm)
                 idx = np.flatnonzero(alive)
                 if grasp is not None and idx.size:
-                    alive[idx] = self.ik(arm, grasp, idx)
+                    alive[idx] = self.ik(arm, grasp, idx, step.near.get(arm))
             idx = np.flatnonzero(alive)
+            hold = tuple((a, step.grasp[a].id, step.place[a].id) for a in step.holding())
+            if hold in holds:
+                continue
+            holds.add(hold)
             if len(step.holding()) == 2 and idx.size:
                 # Candidates whose bound proves the hold stable need no LP.
                 idx = idx[self.two_arm_bound(step, idx) > limit]
@@ -999,6 +1075,8 @@ def find_intermediate(
     qr = q0 if q_ref is None else _start_q(q_ref)
     gen = _rng(rng)
     steps = transition_steps(holder, holder_grasp, other_before, other_after)
+    checks = steps + pregrasp_steps(holder, holder_grasp, (other_before, other_after),
+                                    params.pregrasp_m)  # fmt: skip
     if seeds is not None:
         seeds = np.asarray(seeds, dtype=float).reshape(-1, 4, 4)
         params = replace(params, seed_rounds=1)
@@ -1025,7 +1103,7 @@ def find_intermediate(
 
     def score(X, best_rank):
         ev = _Evaluator(ctx, X, q0, qr, params)
-        ok = ev.feasible(steps, away(X))
+        ok = ev.feasible(checks, away(X))
         return np.where(ok, 0, -1)
 
     def project(X, family):
@@ -1100,7 +1178,9 @@ class HangTable:
     - release(g_b): the two-arm hold (g_h, g_b) (IK, stability, collisions) and the
       holder alone with the other arm parked at g_b (collisions); release(None): the
       holder alone with the other arm at ``q_free`` (collisions);
-    - take(g_a): the two-arm hold (g_h, g_a).
+    - take(g_a): the two-arm hold (g_h, g_a);
+    - both: the other arm's open hand backed off the grasp (``params.pregrasp_m``,
+      Feasibility, 4).
 
     A regrasp g_b -> g_a is feasible at a pose where ``holds``, release(g_b) and
     take(g_a) all hold, which is exactly the feasibility of that pose for
@@ -1167,6 +1247,11 @@ class HangTable:
                     alive = alive[stable]
             if alive.size:
                 alive = alive[~ev.collides(step, alive)]
+            for pre in pregrasp_steps(self.holder, self.grasp, (grasp,), self.params.pregrasp_m):
+                if alive.size:
+                    alive = alive[ev.ik(self.other, pre.place[self.other], alive, grasp)]
+                if alive.size:
+                    alive = alive[~ev.collides(pre, alive)]
             val[alive] = True
             known[todo] = True
         return val[idx]
@@ -1319,6 +1404,9 @@ def find_shared_intermediate(
                   dict(zip(ARMS, after, strict=True))[first])  # fmt: skip
         if not shared_hold_possible(ctx, grasps[0], grasps[1], params.margin):
             continue
+        b, a = dict(zip(ARMS, before, strict=True)), dict(zip(ARMS, after, strict=True))
+        pre = pregrasp_steps(other, b[other], (b[first], a[first]), params.pregrasp_m)
+        pre += pregrasp_steps(first, a[first], (b[other], a[other]), params.pregrasp_m)
 
         def seeds(round_, grasps=grasps):
             n = params.num_seeds
@@ -1333,14 +1421,14 @@ def find_shared_intermediate(
                     fam += [i] * m
             return np.concatenate(parts), np.array(fam)
 
-        def score(X, best_rank, steps=steps, uni=uni):
+        def score(X, best_rank, steps=steps, uni=uni, pre=pre):
             ev = _Evaluator(ctx, X, q0, q0, params)
             alive = np.ones(X.shape[0], dtype=bool)
             if best_rank >= 3:  # only fully feasible candidates can win now
-                return np.where(ev.feasible(steps, alive), 3, -1)
+                return np.where(ev.feasible(steps + pre, alive), 3, -1)
             d1 = ev.feasible([uni[0]], alive)
             d2 = ev.feasible([uni[1]], alive)
-            full = ev.feasible([steps[0], steps[2], steps[4]], d1 & d2)
+            full = ev.feasible([steps[0], steps[2], steps[4], *pre], d1 & d2)
             rank = d1.astype(int) + d2.astype(int) + full.astype(int)
             return np.where(rank > 0, rank, -1)
 
