@@ -317,3 +317,18 @@ def test_a_banned_move_is_banned_wherever_its_two_candidates_meet():
     assert layers._banned == {1: {(1, 1)}, 2: {(0, 1)}} and layers._pending == {1, 2}
     layers.ban_move(0, 3)
     assert layers._banned[0] == {(0, 1)} and (0, 0) in layers._banned[1]
+
+
+def test_candidate_joints_keep_the_joint_paths_floor(pmap):
+    """Every candidate's holding arms are at least ``limit_floor_rad`` off their joint
+    limits (row 0, the initial configuration, is given, not generated)."""
+    from bimanual.core import kinematics
+
+    task = generate_task("drilling", 1)
+    cs, _ = _candidates(task, FAST.candidates, pmap)
+    floor = FAST.candidates.limit_floor_rad
+    assert floor > 0.0
+    for g, q in ((cs.g_left, cs.q_left), (cs.g_right, cs.q_right)):
+        held = np.flatnonzero(g[1:] >= 0) + 1
+        assert held.size
+        assert np.all(kinematics.joint_limit_distance(q[held]) >= floor - 1e-9)

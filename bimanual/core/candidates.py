@@ -90,6 +90,9 @@ class CandidateParams:
         grasp_separation_m: least distance between two kept grasps of one flip [m].
         ranking: ``"map"`` (performance map score) or ``"random"``.
         num_q7: q7 samples of the IK.
+        limit_floor_rad: IK solutions nearer a joint limit than this do not count [rad]:
+            the joint paths' floor (``RedundancyParams.floor_rad``), below which a
+            configuration's joints are no node of any joint path.
         collision_margin_m: least signed distance of every checked pair [m].
         min_grasp_separation_m: least distance between the two TCPs [m].
         tool_clearance_m: least distance from an operation's point to a holding TCP [m].
@@ -110,6 +113,7 @@ class CandidateParams:
     grasp_separation_m: float = 0.08
     ranking: str = "map"
     num_q7: int = 16
+    limit_floor_rad: float = 0.08
     collision_margin_m: float = 0.01
     min_grasp_separation_m: float = 0.2
     tool_clearance_m: float = 0.15
@@ -293,7 +297,8 @@ def generate_candidates(
                                      params.grasp_separation_m):  # fmt: skip
                 picks.append((p, g))
         idx = np.array(picks, dtype=int).reshape(-1, 2)
-        q, ok = kinematics.best_ik(X_BaseG[idx[:, 0], idx[:, 1]], q7, Q_READY)
+        q, ok = kinematics.best_ik(X_BaseG[idx[:, 0], idx[:, 1]], q7, Q_READY,
+                                   min_limit_distance=params.limit_floor_rad)  # fmt: skip
         kept[arm] = [(int(p), int(g), q[i]) for i, (p, g) in enumerate(idx) if ok[i]]
         counts[f"ik_{arm}"] = len(kept[arm])
 

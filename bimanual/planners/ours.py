@@ -826,17 +826,23 @@ class TransitionFailed(Exception):
 
 
 def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after, check=None,
-                 attempts: int = 1) -> None:  # fmt: skip
+                 attempts: int = 1, then: Configuration | None = None) -> None:  # fmt: skip
     """One arm changes its grasp from ``before`` to ``after`` while ``holder`` holds alone
-    at an intermediate (appends carry, release, reach, grasp). With a motion ``check``
-    (``check(builder, first)``, raising MotionInfeasible), an intermediate whose motions
-    it rejects is dropped and the search repeated away from it, up to ``attempts``
-    intermediates; the last rejection is raised."""
+    at an intermediate (appends carry, release, reach, grasp; then the carry on to
+    ``then``, if given). With a motion ``check`` (``check(builder, first)``, raising
+    MotionInfeasible), an intermediate whose motions it rejects is dropped and the search
+    repeated away from it, up to ``attempts`` intermediates; the last rejection is
+    raised. The carry on to ``then`` is checked with each intermediate, so that one from
+    which that carry fails is replaced like any other (measured: a carry out of an
+    intermediate that the left arm cannot follow was rejected with nine targets in
+    turn); the rejection names the regrasp (``intermediate``) only if every attempt
+    failed before that carry, else the move to ``then``."""
     other = _other(holder)
     cur = builder.current
     mark = len(builder.segments)
     rejected: list[np.ndarray] = []
     last: MotionInfeasible | None = None
+    before_then = True  # every rejection was of the regrasp's own motions
     for _ in range(max(1, attempts)):
         inter = oracle.single(cur.X_WB, holder, g_holder, before, after, dict(cur.q),
                               exclude=rejected)  # fmt: skip
@@ -850,6 +856,9 @@ def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after, chec
             builder.release(other, intermediate=True)
         q_other = configs[-1].q[other] if after is not None else PARK
         builder.reach_and_grasp(other, _arm_grasp(after), q_other, intermediate=True)
+        own = len(builder.segments)
+        if then is not None:
+            builder.move_to(then)
         if check is None:
             return
         try:
@@ -857,11 +866,13 @@ def _single_step(builder, oracle: _Oracle, holder, g_holder, before, after, chec
             return
         except MotionInfeasible as e:
             last = e
+            before_then &= e.segment < own
             del builder.segments[mark:]
             del builder.origin[mark:]
             builder.current = cur
             rejected.append(np.asarray(inter.X_WB, dtype=float))
-    last.intermediate = True  # every intermediate tried fails: the regrasp itself does
+    # Every intermediate tried fails: the regrasp itself does, unless a carry on did.
+    last.intermediate = before_then
     raise last
 
 
@@ -875,6 +886,9 @@ def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str
     """Appends the segments from the current configuration to ``target`` (module doc);
     ``check``: the motion check of :func:`_single_step`."""
     attempts = params.intermediate_attempts
+    # With the joint paths, the carry on to the target is checked with each intermediate
+    # (:func:`_single_step`); the rollout plays it from the joints the arms arrive with.
+    then = target if params.motion_check == "paths" else None
     cur = builder.current
 
     def gi(config, arm) -> int:
@@ -891,7 +905,7 @@ def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str
             raise TransitionFailed("the arm that keeps its grasp does not hold the board")
         _single_step(builder, oracle, holder, oracle.grasp(before[holder]),
                      oracle.grasp(before[arm]), oracle.grasp(after[arm]), check,
-                     attempts)  # fmt: skip
+                     attempts, then=then)  # fmt: skip
     elif len(changed) == 2:
         b = tuple(oracle.grasp(before[a]) for a in ARMS)
         t = tuple(oracle.grasp(after[a]) for a in ARMS)
@@ -911,8 +925,8 @@ def _transition(builder, oracle: _Oracle, target: Configuration, index: dict[str
                      attempts)  # fmt: skip
         _single_step(builder, oracle, first, oracle.grasp(after[first]),
                      oracle.grasp(before[holder]), oracle.grasp(after[holder]), check,
-                     attempts)  # fmt: skip
-    builder.move_to(target)
+                     attempts, then=then)  # fmt: skip
+    builder.move_to(target)  # (a no-op after a carry on to it)
 
 
 def _apply_shared(builder, shared) -> None:
