@@ -119,6 +119,7 @@ released grasp], ``regrasps`` [arm, grasp, released grasp, taken grasp]).
 
 from __future__ import annotations
 
+import logging
 import time
 import zlib
 from dataclasses import asdict, dataclass, field, replace
@@ -154,6 +155,14 @@ from bimanual.core.tasks import Task
 from bimanual.motion.plan_motions import MotionParams
 from bimanual.planners import NoPlanError, PlannerError, raise_if_unresisted
 from bimanual.planners.motion import MotionCheckParams, MotionInfeasible
+
+_log = logging.getLogger(__name__)
+"""The planner's stages (candidates, each search, intermediates, the motion check, the
+joint paths) as INFO records; ``bimanual plan`` and ``simulate`` show them on stderr."""
+
+REPORT_EVERY_S = 2.0
+"""The searches whose path has infeasible transitions (often dozens in a second) are
+reported at most this often [s]; the one whose path is built always is."""
 
 PARK = Q_READY  # where a free arm waits [rad]
 Q_REF = {"left": PARK, "right": PARK}  # the IK's tie-breaking reference of intermediates
@@ -986,6 +995,7 @@ def plan_task(
             raise
         failure = e
     first_s = time.perf_counter() - t0
+    _log.info("no plan with the motion check's rejections excluded; planning again without it")
     plan = _plan_task(task, scenario, params=replace(params, motion_check="none"), **kwargs)
     plan.stats["planning_time_s"] += first_s
     plan.stats["motion_rejections"] = failure.motion_rejections
@@ -1026,6 +1036,7 @@ def _plan_task(
         if not cached:
             map_build_s = time.perf_counter() - t
     t0 = time.perf_counter()
+    _log.info("candidates: stable configurations for %d operations", len(task))
     workcell, scenario = make_workcell(task, scenario)
     initial = initial_configuration(task, scenario, workcell)
     ops = list(task.operations)
@@ -1041,6 +1052,9 @@ def _plan_task(
     )  # fmt: skip
     raise_if_unresisted(cs, ops)
     t_cand = time.perf_counter() - t0
+    stable = cs.stable.sum(axis=1)
+    _log.info("candidates: %d configurations, %d to %d stable per operation (%.1f s)",
+              len(cs), stable.min(), stable.max(), t_cand)  # fmt: skip
     ctx = HoldContext.from_scenario(scenario, task.board, collision=workcell.collision)
     oracle = _Oracle(ctx, iparams, seed, cs.grasps, _reference_poses(params), params.table_seeds)
     index = {g.id: i for i, g in enumerate(cs.grasps)}
@@ -1050,6 +1064,8 @@ def _plan_task(
     t_inter = t_paths = 0.0
     paths_stats: dict = {}
     edge = {"checks": 0, "motions": 0, "time_s": 0.0}
+    rollouts = [0]  # the rollout check's calls (for the stage reports)
+    reported = [time.perf_counter()]  # when a search was last reported
     motion_rejections: list[str] = []
     fallback = ""
     check = None
@@ -1089,6 +1105,7 @@ def _plan_task(
         controller = MotionController(workcell.collision, params.motion)
 
         def check(builder: _Builder, first: int) -> None:
+            rollouts[0] += 1
             partial = Plan(task, workcell.X_WBase, *workcell.gripper.wrench_box(),
                            workcell.tau_max, initial, builder.segments)  # fmt: skip
             rollout(partial, first, workcell.collision, lambda c: certify(c, workcell),
@@ -1115,17 +1132,31 @@ def _plan_task(
             i = j
         t_search += time.perf_counter() - t
         nodes = layers.nodes(pos)
+        if not infeasible or time.perf_counter() - reported[0] > REPORT_EVERY_S:
+            reported[0] = time.perf_counter()
+            _log.info("search %d: a path with %d regrasps%s", layers.solves,
+                      layers.regrasps(pos),
+                      f", {len(infeasible)} of its transitions infeasible: searching again"
+                      if infeasible else "")  # fmt: skip
         failed = None
         if not infeasible:
             t = time.perf_counter()
+            checks = edge["checks"] + rollouts[0]
+            checking = "" if check is None else f" and motion check ({params.motion_check})"
+            _log.info("intermediates%s: building the path's segments", checking)
             # The path's certificates: the LP's optimum where a bound decided stability.
             refine_stability(cs, workcell, ops, np.arange(len(ops)), np.array(nodes))
             builder = _Builder(initial, workcell, params)
             failed = _build(builder, oracle, cs, ops, nodes, index, params, check)
             t_inter += time.perf_counter() - t
+            _log.info("intermediates: %d segments, %d edge checks (%.1f s)%s",
+                      len(builder.segments), edge["checks"] + rollouts[0] - checks,
+                      time.perf_counter() - t,
+                      "" if failed is None else f"; rejected: {failed[1]}")  # fmt: skip
             if failed is None and params.motion_check == "paths":
                 # The whole plan's joint paths: one chain per arm (module doc, step 6).
                 t = time.perf_counter()
+                _log.info("joint paths: %d segments, one chain per arm", len(builder.segments))
                 try:
                     motions = plan_motions(
                         initial, builder.segments, workcell.collision, task.board.mass_kg,
@@ -1139,6 +1170,7 @@ def _plan_task(
                     inter = k < len(builder.segments) and builder.segments[k].intermediate
                     h = builder.origin[k] if k < len(builder.origin) else 0
                     failed = (h, f"the joint paths: {e.reason}", "regrasp" if inter else True)
+                    _log.info("joint paths: rejected: %s", e.reason)
                 t_paths += time.perf_counter() - t
             if failed is None:
                 break
@@ -1216,6 +1248,7 @@ def _plan_task(
         )  # fmt: skip
         branch_repairs = len(repairs.repaired)
         planning_time += time.perf_counter() - t
+        _log.info("branches: %d repaired (%.1f s)", branch_repairs, time.perf_counter() - t)
     gid = ["" if g < 0 else cs.grasps[g].id for g in range(-1, len(cs.grasps))]
     pruned = {
         "holders": sorted([arm, gid[g + 1]] for arm, g in oracle.dead_holders),
