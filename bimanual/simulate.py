@@ -695,7 +695,8 @@ def SimulatePlan(
         meshcat: record into this Meshcat; ``html`` then receives the replay.
         html: path of a self-contained HTML replay (needs ``meshcat``).
         log_path: write the log (``.npz``) here.
-        progress: show a progress bar over simulated time (tqdm).
+        progress: show a progress bar over simulated time (tqdm): simulated seconds to
+            0.1 s and the real-time rate so far.
         options: simulation options.
         make_controller: see :func:`MakeSimulationDiagram`.
         collision_layer: record the collision geometry too (hidden by default; about a
@@ -735,7 +736,11 @@ def SimulatePlan(
         meshcat.StartRecording(set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
-    bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
+    # Simulated seconds to 0.1 s, and the real-time rate so far (the postfix).
+    bar_format = (
+        "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
+        "[{elapsed}<{remaining}{postfix}]"
+    )
     with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress,
               bar_format=bar_format) as bar:  # fmt: skip
         for stop in sorted(stops):
@@ -761,6 +766,9 @@ def SimulatePlan(
                     station.SetActiveGrasps(context, {inst: grasp_id})
                 else:
                     station.SetGraspActive(context, inst, grasp_id, False)
+            wall_so_far = time.perf_counter() - start
+            if progress and wall_so_far > 0:
+                bar.set_postfix_str(f"{stop / wall_so_far:.2f}x real time", refresh=False)
             bar.update(round(stop - bar.n, 6))
             if abort is not None:
                 break
