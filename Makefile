@@ -16,10 +16,14 @@ $(STAMP): pyproject.toml | $(PY)
 	touch $(STAMP)
 
 # The main job: the combined task (3 cuts + 2 drills, seed 0), planned and simulated.
+# simulate exits 1 when the run fails its checks (the demo's does, README "Status"); its
+# files are written all the same, so the demo ends there with a note, not a make error.
 demo: $(STAMP)
 	$(VENV)/bin/bimanual task generate --kind combined --seed 0 -o out/demo_task.yaml
 	$(VENV)/bin/bimanual simulate out/demo_task.yaml --seed 0 -o out/demo_metrics.json \
-		--plan-out out/demo_plan.json --log out/demo_run.npz --html out/demo_replay.html
+		--plan-out out/demo_plan.json --log out/demo_run.npz --html out/demo_replay.html \
+		|| { code=$$?; [ $$code -eq 1 ] || exit $$code; \
+		     echo "demo: the run failed its checks (exit 1); out/demo_metrics.json says why"; }
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

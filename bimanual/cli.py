@@ -1,12 +1,15 @@
 """The ``bimanual`` command.
 
 Exit codes (:mod:`bimanual.errors`): 0 success; 1 the command ran and found problems
-(``plan --check`` on a plan that fails its check; ``compare`` with runs left unfinished);
+(``simulate`` whose run fails, its outputs still written; ``plan --check`` on a plan that
+fails its check; ``compare`` with runs left unfinished);
 2 bad input (a message naming the problem on stderr, one line, and nothing written): an
 unreadable or malformed file, an input over a limit (:mod:`bimanual.limits`), an output
 that is a folder, an input, or cannot be written, no plan for a task; 130 interrupted
 (Ctrl-C). Output files are written whole or not at all, and are checked before the work
-starts. Subcommands live in :mod:`bimanual.commands`, one module each.
+starts. The commands that plan report the planner's stages on stderr (unless
+``--no-progress``; :func:`bimanual.commands.stage_reports`). Subcommands live in
+:mod:`bimanual.commands`, one module each.
 """
 
 from __future__ import annotations
@@ -19,8 +22,9 @@ from .errors import EXIT_ERROR, EXIT_INTERRUPTED, BimanualError
 
 EPILOG = """exit codes:
   0    success
-  1    the command ran and found problems (plan --check: the plan fails its check;
-       compare: runs left unfinished)
+  1    the command ran and found problems (simulate: the run failed, its metrics are
+       still written; plan --check: the plan fails its check; compare: runs left
+       unfinished)
   2    bad input: an unreadable, malformed or too large file, an output that cannot be
        written, no plan for the task (one line on stderr, nothing written)
   130  interrupted (Ctrl-C; nothing written)
@@ -35,12 +39,13 @@ def build_parser():
     import pkgutil
 
     from . import commands
+    from .commands import HelpFormatter
 
     parser = argparse.ArgumentParser(
         prog="bimanual",
         description="Plan and simulate stable two-arm manipulation under changing forces.",
         epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     from . import __version__
 
@@ -64,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         warnings.formatwarning = _format_warning
         parser = build_parser()
         args = parser.parse_args(argv)
-        return args.func(args)
+        from .commands import stage_reports
+
+        stages = getattr(args, "stages", False) and not getattr(args, "no_progress", False)
+        with stage_reports(stages):
+            return args.func(args)
     except BimanualError as e:
         print(f"bimanual: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_ERROR

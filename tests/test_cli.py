@@ -140,15 +140,140 @@ def test_version_is_the_package_version(capsys):
     assert capsys.readouterr().out.strip() == f"bimanual {bimanual.__version__}"
 
 
-@pytest.mark.parametrize(
-    "command", ["compare", "demo", "diagram", "map", "plan", "simulate", "task", "view"]
-)
-def test_every_command_describes_itself(command, capsys):
+def _subcommands(parser, prefix=()):
+    """(argv prefix, parser) of every subcommand and sub-subcommand, depth first."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name), sub
+                yield from _subcommands(sub, (*prefix, name))
+
+
+def test_every_subcommand_describes_itself_in_its_help(capsys):
     from bimanual.cli import build_parser
 
-    sub = next(a for a in build_parser()._actions if a.dest == "command")
-    parser = sub.choices[command]
-    assert parser.description and len(parser.description) > 40
+    found = {" ".join(argv): sub for argv, sub in _subcommands(build_parser())}
+    for name in ("compare", "demo", "diagram", "map", "plan", "simulate", "task", "view",
+                 "map build", "map info", "map show", "task generate", "task show"):  # fmt: skip
+        assert name in found, name
+    for name, sub in found.items():
+        assert sub.description and len(sub.description) > 40, name
+        with pytest.raises(SystemExit) as info:
+            main([*name.split(), "--help"])
+        assert info.value.code == 0
+        help_text = " ".join(capsys.readouterr().out.split())
+        assert " ".join(sub.description.split()[:6]) in help_text, name
+
+
+def test_shared_flags_mean_the_same_on_every_command():
+    """--no-progress, --seed and --workers have one help text each wherever the work is
+    the same (the planner's seed; the performance map's build)."""
+    from bimanual.cli import build_parser
+
+    helps: dict[str, dict[str, str]] = {}
+    for argv, sub in _subcommands(build_parser()):
+        for action in sub._actions:
+            for flag in ("--no-progress", "--seed", "--workers"):
+                if flag in action.option_strings:
+                    helps.setdefault(flag, {})[" ".join(argv)] = action.help
+    long_work = ("plan", "simulate", "diagram", "compare", "map build")
+    assert set(long_work) <= set(helps["--no-progress"])
+    assert len(set(helps["--no-progress"].values())) == 1
+    planning = ("plan", "simulate", "diagram")
+    assert len({helps["--seed"][c] for c in planning}) == 1
+    assert len({helps["--workers"][c] for c in planning}) == 1
+    for text in helps["--workers"].values():
+        assert "0: none, all in this process" in text
+
+
+def test_stage_reports_go_to_stderr_only_when_enabled():
+    import io
+    import logging
+
+    from bimanual.commands import stage_reports
+
+    log = logging.getLogger("bimanual.planners.ours")
+    for enabled in (True, False):
+        stream = io.StringIO()
+        with stage_reports(enabled, stream):
+            log.info("candidates: %d configurations", 12)
+        text = stream.getvalue()
+        assert (text.rstrip().endswith("s] candidates: 12 configurations")) == enabled, text
+    # Outside the block the records are not shown (the handler is gone).
+    assert not any(
+        isinstance(h, logging.StreamHandler) for h in logging.getLogger("bimanual").handlers
+    )
+
+
+# Exit codes: 0 success, 1 a failed run, 2 bad input ----------------------------------------
+
+
+@pytest.fixture()
+def hold_files(tmp_path):
+    """A task of one 0.4 s drilling and its hand-built plan (the two-arm hold)."""
+    from bimanual.core.tasks import BoardSpec, Operation, Task, save_task
+    from bimanual.scenario import load_scenario
+    from bimanual.simulate import hold_plan
+
+    drill = Operation("drill0", "drill", [0.1, 0.05, 0.01], [0.0, 0.0, -18.0], [0, 0, -1.0], 0.4)
+    task = Task(BoardSpec(), None, (drill,))
+    task_path = save_task(task, tmp_path / "task.yaml")
+    plan_path = hold_plan(load_scenario(), task).save(tmp_path / "plan.json")
+    return task_path, plan_path, tmp_path
+
+
+@pytest.mark.slow
+def test_simulate_exit_codes(hold_files, monkeypatch, capsys):
+    """0 for a run that succeeds (its progress counts simulated seconds to 0.1 s with
+    the real-time rate), 1 for one that fails (its metrics still written), 2 for bad
+    input (nothing written)."""
+    import json
+    import re
+
+    from bimanual.core import metrics
+
+    task_path, plan_path, tmp = hold_files
+    base = ["simulate", str(task_path), "--plan", str(plan_path)]
+    good = tmp / "good.json"
+    assert main([*base, "-o", str(good)]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(good.read_text())["success"] is True
+    counts = re.findall(r"(\d+(?:\.\d+)?)/(\d+(?:\.\d+)?) s simulated", captured.err)
+    assert counts and all(re.fullmatch(r"\d+\.\d", n) for pair in counts for n in pair), counts
+    assert re.search(r"\d+\.\d\dx real time", captured.err), captured.err
+
+    # A failed verdict (the cheapest way to one: the metrics say so).
+    compute = metrics.compute_metrics
+
+    def failing(log):
+        return {**compute(log), "success": False, "reason": "a check failed (test)"}
+
+    monkeypatch.setattr(metrics, "compute_metrics", failing)
+    failed, log = tmp / "failed.json", tmp / "failed.npz"
+    assert main([*base, "-o", str(failed), "--log", str(log), "--no-progress"]) == 1
+    out = capsys.readouterr()
+    assert "FAILED: a check failed (test)" in out.out and out.err == ""
+    data = json.loads(failed.read_text())
+    assert data["success"] is False and data["reason"] == "a check failed (test)"
+    assert log.exists()
+
+    bad = tmp / "bad.json"
+    assert main(["simulate", str(tmp / "nope.yaml"), "--plan", str(plan_path), "-o", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bimanual: error:") and err.count("\n") == 1
+    assert not bad.exists()
+
+
+def test_help_documents_the_exit_codes_of_simulate(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = capsys.readouterr().out
+    assert "exit codes:" in text and "the run failed" in text and "bad input" in text
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "simulate: the run failed" in " ".join(capsys.readouterr().out.split())
 
 
 @pytest.mark.slow
@@ -158,6 +283,18 @@ def test_plan_says_what_it_plans_before_it_plans(tmp_path, capsys):
     capsys.readouterr()
     out = tmp_path / "p.json"
     assert main(["plan", str(task), "--no-motion-check", "-o", str(out)]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    captured = capsys.readouterr()
+    lines = captured.out.splitlines()
     assert lines[0].startswith("planning 5 operations with ours (seed 0, motion check off)")
     assert lines[1].startswith("planner ours, seed 0:")
+    # The stages on stderr, in order, each after the seconds since the command began.
+    stages = [line.split("] ", 1)[1] for line in captured.err.splitlines() if "s] " in line]
+    import re
+
+    order = (r"candidates: \d+ configurations", r"search \d+: a path", r"intermediates: building",
+             r"intermediates: \d+ segments")  # fmt: skip
+    firsts = [next(i for i, s in enumerate(stages) if re.match(p, s)) for p in order]
+    assert firsts == sorted(firsts), stages
+    # --no-progress: no stage reports.
+    assert main(["plan", str(task), "--no-motion-check", "--no-progress", "-o", str(out)]) == 0
+    assert capsys.readouterr().err == ""

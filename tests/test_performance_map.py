@@ -435,8 +435,11 @@ def test_cli_bad_input_exits_2(tmp_path, monkeypatch, capsys):
     assert main(["map", "build", "--resolution", "0", "-o", str(out)]) == 2
     assert "resolution" in capsys.readouterr().err
     assert not out.exists()
-    assert main(["map", "build", "--resolution", "0.3", "--workers", "0", "-o", str(out)]) == 2
-    assert "workers" in capsys.readouterr().err
+    # --workers 0 builds in this process, as on every command; a negative count is refused.
+    with pytest.raises(SystemExit) as info:
+        main(["map", "build", "--resolution", "0.3", "--workers", "-1", "-o", str(out)])
+    assert info.value.code == 2
+    assert "--workers: must be >= 0" in capsys.readouterr().err
     assert not out.exists()
     assert main(["map", "info", str(tmp_path / "missing.npz")]) == 2
     assert "no performance map" in capsys.readouterr().err

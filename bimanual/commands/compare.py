@@ -16,21 +16,10 @@ unfinished by a dying worker exit 1 (run the command again to finish them).
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from ..core.tasks import TASK_KINDS
-from . import add_scenario_args
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+from . import add_progress_arg, add_scenario_args, add_workers_arg
 
 
 def add_parser(subparsers) -> None:
@@ -56,13 +45,7 @@ def add_parser(subparsers) -> None:
         metavar="A,B,...",
         help=f"comma-separated planner names (default {','.join(TABLE_I_PLANNERS)})",
     )
-    p.add_argument(
-        "--workers",
-        type=_non_negative_int,
-        default=1,
-        metavar="W",
-        help="worker processes (default 1; 0: run in this process)",
-    )
+    add_workers_arg(p, "running the runs", 1)
     p.add_argument(
         "--scheduler",
         default=None,
@@ -72,7 +55,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-simulate", action="store_true", help="plan only, do not simulate")
     p.add_argument("--retry-failed", action="store_true", help="run recorded failures again")
     p.add_argument("--no-plots", action="store_true", help="do not write the plots")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arg(p)
     p.add_argument(
         "-o", "--output", type=Path, required=True, metavar="DIR", help="experiment folder"
     )

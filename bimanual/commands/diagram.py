@@ -17,7 +17,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from . import add_scenario_args, load_scenario_from_args
+from . import add_planner_args, add_progress_arg, add_scenario_args, load_scenario_from_args
 
 
 def add_parser(subparsers) -> None:
@@ -29,14 +29,14 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("task", nargs="?", type=Path, default=None, help="task YAML to plan")
     p.add_argument("--plan", type=Path, default=None, help="plan JSON")
-    p.add_argument("--planner", default="ours", help="planner for TASK.yaml (default: ours)")
-    p.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
+    add_planner_args(p, " for TASK.yaml")
     p.add_argument("--svg", type=Path, required=True, help="SVG file to write")
     p.add_argument(
         "--depth", type=int, default=1, help="levels of nested diagrams to draw (default 1)"
     )
+    add_progress_arg(p)
     add_scenario_args(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, stages=True)
 
 
 def default_plan(scenario):

@@ -1,11 +1,12 @@
 """``bimanual map``: build, summarise and show the motion performance map.
 
-    bimanual map build [--resolution R] [--workers N] [-o PATH]
+    bimanual map build [--resolution R] [--workers W] [--no-progress] [-o PATH]
     bimanual map info [PATH] [--resolution R]
     bimanual map show [PATH] [--resolution R] [--html PATH]
 
-Without PATH, ``info`` and ``show`` read the cached map of the given resolution (and the
-default orientation and q7 sets), the file that ``build`` writes by default and that
+``--workers`` 0 and 1 both build in this process. Without PATH, ``info`` and ``show``
+read the cached map of the given resolution (and the default orientation and q7 sets),
+the file that ``build`` writes by default and that
 :func:`bimanual.core.performance_map.load_or_build_map` uses.
 
 :func:`DrawPerformanceMap` and :func:`AddPandaToMeshcat` draw a map and the arm into any
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import publish_or_serve
+from . import add_progress_arg, add_workers_arg, publish_or_serve
 
 HISTOGRAM_WIDTH = 40  # characters of the longest histogram bar
 
@@ -35,19 +36,36 @@ def add_parser(subparsers) -> None:
     )
     sub = p.add_subparsers(dest="map_command", required=True, metavar="{build,info,show}")
 
-    b = sub.add_parser("build", help="build the map and write it (default: the cache)")
-    _add_resolution(b)
-    b.add_argument(
-        "--workers", type=int, default=None, help="build processes (default: the CPU count)"
+    b = sub.add_parser(
+        "build",
+        help="build the map and write it (default: the cache)",
+        description="Builds the map of the given resolution (inverse kinematics over a grid "
+        "of TCP positions and orientations, in parallel) and writes it as .npz: by default "
+        "into the cache that the planner reads (bimanual.core.performance_map."
+        "load_or_build_map), so that planning does not build it first.",
     )
+    _add_resolution(b)
+    add_workers_arg(b, "building the map", None)
     b.add_argument("-o", "--output", type=Path, default=None, help="output .npz file")
-    b.set_defaults(func=run_build)
+    add_progress_arg(b)
+    b.set_defaults(func=run_build, stages=True)
 
-    i = sub.add_parser("info", help="voxel counts and the score distribution of a map")
+    i = sub.add_parser(
+        "info",
+        help="voxel counts and the score distribution of a map",
+        description="Prints a map's parameters, voxel counts, reachable fraction, score "
+        "quantiles and a histogram of the scores (the cached map by default).",
+    )
     _add_map_args(i)
     i.set_defaults(func=run_info)
 
-    s = sub.add_parser("show", help="show a map and the arm in Meshcat")
+    s = sub.add_parser(
+        "show",
+        help="show a map and the arm in Meshcat",
+        description="Draws the best score of each grid position as coloured points (viridis, "
+        "scaled to the map's best score) beside one Panda at its ready pose, in Meshcat or "
+        "as a static HTML page with --html.",
+    )
     _add_map_args(s)
     s.add_argument("--html", type=Path, default=None, help="write a static HTML page and exit")
     s.set_defaults(func=run_show)
@@ -111,12 +129,14 @@ def run_build(args) -> int:
     path = args.output if args.output is not None else map_cache_path(params)
     check_output(path, what="map file")
     t0 = time.perf_counter()
-    with tqdm(total=int(np.prod(params.grid_shape)), unit="pos", desc="map") as bar:
+    total = int(np.prod(params.grid_shape))
+    with tqdm(total=total, unit="pos", desc="map", disable=args.no_progress) as bar:
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        pmap = build_map(params, workers=args.workers, progress=progress)
+        workers = None if args.workers is None else max(args.workers, 1)
+        pmap = build_map(params, workers=workers, progress=progress)
     elapsed = time.perf_counter() - t0
     pmap.save(path)
     s = pmap.summary()

@@ -9,11 +9,17 @@ malformed task or plan file, an input over a limit, an output that cannot be wri
 plan for the task), with nothing written.
 """
 
-import argparse
 from pathlib import Path
 
 from ..errors import EXIT_OK, EXIT_PROBLEMS
-from . import add_scenario_args, load_scenario_from_args
+from . import (
+    HelpFormatter,
+    add_planner_args,
+    add_progress_arg,
+    add_scenario_args,
+    load_scenario_from_args,
+    planner_resources,
+)
 
 EXIT_CODES = """exit codes:
   0  planned; with --check: the plan passes every check
@@ -33,22 +39,16 @@ def add_parser(subparsers) -> None:
         "plan's wrench box and torque limits against the scenario's gripper and the "
         "Panda's).",
         epilog=EXIT_CODES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("task", nargs="?", type=Path, help="task YAML (bimanual task generate)")
     p.add_argument("-o", "--output", type=Path, help="plan JSON to write")
-    p.add_argument("--planner", default="ours", help="planner name (default: ours)")
+    add_planner_args(p)
     p.add_argument("--online", action="store_true", help="operations revealed one at a time")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--no-motion-check", action="store_true",
-                   help="ours, ablation: plan without the motion check (faster; the motions "
-                        "are not played first)")  # fmt: skip
-    p.add_argument("--motion-check", choices=("paths", "rollout", "none"), default=None,
-                   help="ours, ablation: how the motions are checked (default rollout; paths: "
-                        "every motion a joint path, README)")  # fmt: skip
     p.add_argument("--check", type=Path, metavar="PLAN", help="check a plan file and exit")
+    add_progress_arg(p)
     add_scenario_args(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, stages=True)
 
 
 def motion_check_choice(args) -> bool | str:
@@ -126,6 +126,7 @@ def run(args) -> int:
     kwargs = planner_call_kwargs(args.planner, motion_check_choice(args))
     scenario = load_scenario_from_args(args)
     print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
+    kwargs.update(planner_resources(args, args.planner, kwargs))
     plan = planner(task, scenario, seed=args.seed, online=args.online, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),

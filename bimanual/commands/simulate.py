@@ -9,8 +9,11 @@ Without ``--plan`` the task is planned first (``--planner``, ``--seed``). The me
 the simulated paths cannot do as the plan wants, also printed) added. ``--log``
 writes the simulation's log (``.npz``, from which ``bimanual.core.metrics.compute_metrics``
 recomputes every metric), ``--html`` a self-contained replay; ``--meshcat`` without
-``--html`` serves the replay until Ctrl-C. A simulation whose checks fail still exits 0
-(its metrics say ``success: false`` and why). Bad input exits 2 before the work, with
+``--html`` serves the replay until Ctrl-C. The paths' warnings are printed before the
+run, the planner's stages (without ``--plan``) on stderr, and the progress bar counts
+simulated seconds with the real-time rate. A simulation whose checks fail exits 1, its
+outputs written all the same (its metrics say ``success: false`` and why), so that a
+script can tell a failed run from a good one. Bad input exits 2 before the work, with
 nothing written: an unreadable task or plan, a plan for another task or one that fails
 its check (:func:`bimanual.core.validate.validate_plan`, as ``bimanual plan --check``),
 an output that is a folder, an input, or in a folder that cannot be written. The output
@@ -24,7 +27,24 @@ import json
 import math
 from pathlib import Path
 
-from . import add_scenario_args, load_scenario_from_args
+from ..errors import EXIT_OK, EXIT_PROBLEMS
+from . import (
+    HelpFormatter,
+    add_planner_args,
+    add_progress_arg,
+    add_scenario_args,
+    load_scenario_from_args,
+    planner_resources,
+)
+
+EXIT_CODES = """exit codes:
+  0  the run succeeded (every check of its metrics passed)
+  1  the run failed (metrics "success": false, the reason printed and in the JSON); its
+     metrics, log, replay and plan are written all the same
+  2  bad input: an unreadable or malformed task or plan, a plan for another task or one
+     that fails its check, an output that cannot be written, no plan for the task;
+     nothing is simulated or written
+"""
 
 
 def add_parser(subparsers) -> None:
@@ -34,17 +54,12 @@ def add_parser(subparsers) -> None:
         description="Simulates TASK.yaml's plan (planned now, or --plan) in the Drake "
         "workcell (QP-controlled arms, weld grasps, the task's forces on the board) and "
         "writes its metrics as JSON.",
+        epilog=EXIT_CODES,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("task", type=Path, help="task YAML (bimanual task generate)")
     p.add_argument("--plan", type=Path, default=None, help="plan JSON (default: plan now)")
-    p.add_argument("--planner", default="ours", help="planner when no --plan (default: ours)")
-    p.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
-    p.add_argument("--no-motion-check", action="store_true",
-                   help="ours, ablation: plan without the motion check (faster; the motions "
-                        "are not played first)")  # fmt: skip
-    p.add_argument("--motion-check", choices=("paths", "rollout", "none"), default=None,
-                   help="ours, ablation: how the motions are checked (default rollout; paths: "
-                        "every motion a joint path, README)")  # fmt: skip
+    add_planner_args(p, " without --plan")
     p.add_argument("--meshcat", action="store_true", help="record the run into Meshcat")
     p.add_argument("--html", type=Path, default=None, help="write the HTML replay here")
     p.add_argument("--collision-layer", action="store_true",
@@ -55,9 +70,9 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--plan-out", type=Path, default=None, help="write the plan made here (without --plan)"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arg(p)
     add_scenario_args(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, stages=True)
 
 
 def _plain(value):
@@ -117,6 +132,7 @@ def load_or_plan(args, task, scenario, plan=None):
 
     kwargs = planner_call_kwargs(args.planner, motion_check_choice(args))
     print(planning_line(args.planner, task, args.seed, kwargs), flush=True)
+    kwargs.update(planner_resources(args, args.planner, kwargs))
     plan = planner(task, scenario, seed=args.seed, **kwargs)
     plan.scenario = {
         "file": None if args.scenario_file is None else str(args.scenario_file),
@@ -179,5 +195,5 @@ def run(args) -> int:
     if args.meshcat and args.html is None:
         from . import publish_or_serve
 
-        return publish_or_serve(meshcat, None)
-    return 0
+        publish_or_serve(meshcat, None)
+    return EXIT_OK if m["success"] else EXIT_PROBLEMS

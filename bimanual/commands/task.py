@@ -29,7 +29,12 @@ def add_parser(subparsers) -> None:
     gen.add_argument("-o", "--output", required=True, type=Path, help="task YAML to write")
     gen.set_defaults(func=run_generate)
 
-    show = sub.add_parser("show", help="print a task file's operations as a table")
+    show = sub.add_parser(
+        "show",
+        help="print a task file's operations as a table",
+        description="Reads a task YAML (checked as every command checks it) and prints its "
+        "board and its operations (id, kind, point, force, duration, start time) as a table.",
+    )
     show.add_argument("file", type=Path, help="task YAML")
     show.set_defaults(func=run_show)
 
