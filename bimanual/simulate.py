@@ -692,7 +692,9 @@ def SimulatePlan(
     Args:
         plan: the plan.
         scenario: the workcell (None: the plan's).
-        meshcat: record into this Meshcat; ``html`` then receives the replay.
+        meshcat: record into this Meshcat; ``html`` then receives the replay. The task is
+            drawn on the board and the active operation's force shows as an arrow
+            (:mod:`bimanual.replay`).
         html: path of a self-contained HTML replay (needs ``meshcat``).
         log_path: write the log (``.npz``) here.
         progress: show a progress bar over simulated time (tqdm): simulated seconds to
@@ -736,6 +738,11 @@ def SimulatePlan(
         meshcat.StartRecording(set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
+    arrows = {}
+    if meshcat is not None:  # after Initialize: the visualiser deletes its prefix there
+        from .replay import DrawTask
+
+        arrows = DrawTask(meshcat, plan.task)
     # Simulated seconds to 0.1 s, and the real-time rate so far (the postfix).
     bar_format = (
         "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
@@ -774,6 +781,11 @@ def SimulatePlan(
                 break
     wall = time.perf_counter() - start
     if meshcat is not None:
+        from .replay import RecordOperationForces
+
+        op_ids = [plan.task.operations[h].id for h in sim.timeline.operations]
+        RecordOperationForces(meshcat, arrows, op_ids, sim.timeline.operation_windows,
+                              context.get_time())  # fmt: skip
         meshcat.StopRecording()
         meshcat.PublishRecording()
         if html is not None:

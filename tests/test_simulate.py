@@ -124,10 +124,22 @@ def test_measured_grasp_loads_balance_the_board_under_the_drill(carry_and_drill)
 
 @pytest.mark.slow
 def test_replay_is_written(carry_and_drill):
-    _, _, out = carry_and_drill
+    plan, result, out = carry_and_drill
     html = out / "replay.html"
-    assert any("/drake/visual/board" in p for p in meshcat_paths(html))
+    paths = meshcat_paths(html)
+    assert any("/drake/visual/board" in p for p in paths)
     assert html.stat().st_size > 100_000
+    # The drilling is drawn on the board, and its force arrow shows during its window
+    # only (the 1 s carry and the 0.3 s settle come first).
+    from meshcat_html import meshcat_animation_tracks
+
+    from bimanual.replay import TASK_PATH
+
+    assert f"{TASK_PATH}/drill/drill0" in paths and f"{TASK_PATH}/force/drill0/head" in paths
+    keys = dict(meshcat_animation_tracks(html)[f"{TASK_PATH}/force/drill0"][".visible"])
+    start, end = MakeSimulationDiagram(plan).timeline.operation_windows[0]
+    assert keys == {0: False, int(start * 64): True, int(np.floor(end * 64)): False}
+    assert not any(p.startswith("/drake/collision") for p in paths)  # left out by default
 
 
 @pytest.mark.slow
