@@ -25,7 +25,12 @@ from .core import kinematics, panda, statics
 from .core.grasps import Grasp, edge_grasp
 from .io import atomic_write_text
 from .scenario import Scenario
-from .station import BimanualStation, ConfigureStationSimulator, MakeBimanualStation
+from .station import (
+    REPLAY_FPS,
+    BimanualStation,
+    ConfigureStationSimulator,
+    MakeBimanualStation,
+)
 
 
 def DefaultHoldGrasps(scenario: Scenario) -> dict[str, Grasp]:
@@ -197,7 +202,7 @@ def SimulateHold(
     station.SetActiveGrasps(context, {a: g.id for a, g in grasps.items()})
 
     if meshcat is not None:
-        meshcat.StartRecording(set_visualizations_while_recording=False)
+        meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
     if release_arm is not None:

@@ -86,7 +86,12 @@ from .core.stability import check_stability
 from .core.tasks import Task
 from .io import atomic_write, atomic_write_text
 from .scenario import Scenario, load_scenario
-from .station import BimanualStation, ConfigureStationSimulator, MakeBimanualStation
+from .station import (
+    REPLAY_FPS,
+    BimanualStation,
+    ConfigureStationSimulator,
+    MakeBimanualStation,
+)
 from .systems.force_sequencer import ForceSequencer
 from .systems.grasp_planner import OPEN_OPENING_M, GraspPlanner, PlanTimeline, TimelineOptions
 from .systems.hold_feedforward import HoldFeedforward
@@ -735,7 +740,7 @@ def SimulatePlan(
     abort = None
     weld_errors: list[tuple[float, int, float, float]] = []  # (t, arm index, m, rad)
     if meshcat is not None:
-        meshcat.StartRecording(set_visualizations_while_recording=False)
+        meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
     arrows = {}

@@ -82,6 +82,11 @@ from .models import PANDA_URDF_URL, ConfigureParser
 from .scenario import BoardParams, Scenario
 
 BOARD_MODEL = "board"
+REPLAY_FPS = 32.0
+"""Frames per second of the Meshcat visualisers and of recordings (StartRecording):
+half Drake's default 64, which nearly halves a replay's size (the demo's: 20.5 MB at 64,
+11.5 MB at 32) and halves the visualiser's work; the motions are slow enough for 32 to
+look smooth."""
 BOARD_BODY = "board"
 _NQ = panda.NUM_JOINTS + 2  # arm joints + two fingers
 
@@ -333,7 +338,10 @@ class BimanualStation(Diagram):
 
         if meshcat is not None:
             MeshcatVisualizer.AddToBuilder(
-                builder, scene_graph, meshcat, MeshcatVisualizerParams(prefix="visual")
+                builder,
+                scene_graph,
+                meshcat,
+                MeshcatVisualizerParams(prefix="visual", publish_period=1.0 / REPLAY_FPS),
             )
             SetWorkcellCamera(meshcat)
         if meshcat is not None and collision_layer:
@@ -342,7 +350,10 @@ class BimanualStation(Diagram):
                 scene_graph,
                 meshcat,
                 MeshcatVisualizerParams(
-                    role=Role.kProximity, prefix="collision", visible_by_default=False
+                    role=Role.kProximity,
+                    prefix="collision",
+                    visible_by_default=False,
+                    publish_period=1.0 / REPLAY_FPS,
                 ),
             )
         builder.BuildInto(self)

@@ -8,6 +8,7 @@ from pydrake.geometry import StartMeshcat
 
 from bimanual import replay
 from bimanual.core.tasks import BoardSpec, Operation, Task
+from bimanual.station import REPLAY_FPS
 
 CUT_A = Operation("cut0-00", "cut", [0.05, -0.05, 0.01], [-40.0, -10.0, -15.0], [0, 0, 0], 1.5)
 CUT_B = Operation("cut0-01", "cut", [0.02, -0.06, 0.01], [-36.0, -9.0, -13.0], [0, 0, 0], 1.5)
@@ -49,7 +50,7 @@ def test_the_recording_shows_each_arrow_during_its_operation_only(tmp_path):
     meshcat = StartMeshcat()
     arrows = replay.DrawTask(meshcat, task)
     assert set(arrows) == {"cut0-00", "cut0-01", "drill0"}
-    meshcat.StartRecording(set_visualizations_while_recording=False)
+    meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     windows = np.array([[0.5, 2.0], [2.0, 3.5], [3.5, 7.5]])
     replay.RecordOperationForces(meshcat, arrows, ["cut0-00", "cut0-01", "drill0"], windows, 7.5)
     meshcat.StopRecording()
@@ -61,7 +62,7 @@ def test_the_recording_shows_each_arrow_during_its_operation_only(tmp_path):
     for name in ("task/cut/cut0", "task/drill/drill0", "task/force/drill0/head",
                  "task/force/cut0-00/shaft"):  # fmt: skip
         assert f"{board}/{name}" in paths, name
-    fps = 64
+    fps = REPLAY_FPS
     for op_id, (start, end) in zip(arrows, windows, strict=True):
         keys = dict(tracks[arrows[op_id]][".visible"])
         shown = [frame for frame, visible in sorted(keys.items()) if visible]

@@ -134,11 +134,13 @@ def test_replay_is_written(carry_and_drill):
     from meshcat_html import meshcat_animation_tracks
 
     from bimanual.replay import TASK_PATH
+    from bimanual.station import REPLAY_FPS
 
     assert f"{TASK_PATH}/drill/drill0" in paths and f"{TASK_PATH}/force/drill0/head" in paths
     keys = dict(meshcat_animation_tracks(html)[f"{TASK_PATH}/force/drill0"][".visible"])
     start, end = MakeSimulationDiagram(plan).timeline.operation_windows[0]
-    assert keys == {0: False, int(start * 64): True, int(np.floor(end * 64)): False}
+    fps = REPLAY_FPS  # the recording's frames per second
+    assert keys == {0: False, int(start * fps): True, int(np.floor(end * fps)): False}
     assert not any(p.startswith("/drake/collision") for p in paths)  # left out by default
 
 
