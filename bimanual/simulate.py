@@ -86,7 +86,12 @@ from .core.stability import check_stability
 from .core.tasks import Task
 from .io import atomic_write, atomic_write_text
 from .scenario import Scenario, load_scenario
-from .station import BimanualStation, ConfigureStationSimulator, MakeBimanualStation
+from .station import (
+    REPLAY_FPS,
+    BimanualStation,
+    ConfigureStationSimulator,
+    MakeBimanualStation,
+)
 from .systems.force_sequencer import ForceSequencer
 from .systems.grasp_planner import OPEN_OPENING_M, GraspPlanner, PlanTimeline, TimelineOptions
 from .systems.hold_feedforward import HoldFeedforward
@@ -692,10 +697,13 @@ def SimulatePlan(
     Args:
         plan: the plan.
         scenario: the workcell (None: the plan's).
-        meshcat: record into this Meshcat; ``html`` then receives the replay.
+        meshcat: record into this Meshcat; ``html`` then receives the replay. The task is
+            drawn on the board and the active operation's force shows as an arrow
+            (:mod:`bimanual.replay`).
         html: path of a self-contained HTML replay (needs ``meshcat``).
         log_path: write the log (``.npz``) here.
-        progress: show a progress bar over simulated time (tqdm).
+        progress: show a progress bar over simulated time (tqdm): simulated seconds to
+            0.1 s and the real-time rate so far.
         options: simulation options.
         make_controller: see :func:`MakeSimulationDiagram`.
         collision_layer: record the collision geometry too (hidden by default; about a
@@ -732,10 +740,19 @@ def SimulatePlan(
     abort = None
     weld_errors: list[tuple[float, int, float, float]] = []  # (t, arm index, m, rad)
     if meshcat is not None:
-        meshcat.StartRecording(set_visualizations_while_recording=False)
+        meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
-    bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
+    arrows = {}
+    if meshcat is not None:  # after Initialize: the visualiser deletes its prefix there
+        from .replay import DrawTask
+
+        arrows = DrawTask(meshcat, plan.task)
+    # Simulated seconds to 0.1 s, and the real-time rate so far (the postfix).
+    bar_format = (
+        "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
+        "[{elapsed}<{remaining}{postfix}]"
+    )
     with tqdm(total=round(end, 3), unit="s", desc="simulate", disable=not progress,
               bar_format=bar_format) as bar:  # fmt: skip
         for stop in sorted(stops):
@@ -761,11 +778,19 @@ def SimulatePlan(
                     station.SetActiveGrasps(context, {inst: grasp_id})
                 else:
                     station.SetGraspActive(context, inst, grasp_id, False)
+            wall_so_far = time.perf_counter() - start
+            if progress and wall_so_far > 0:
+                bar.set_postfix_str(f"{stop / wall_so_far:.2f}x real time", refresh=False)
             bar.update(round(stop - bar.n, 6))
             if abort is not None:
                 break
     wall = time.perf_counter() - start
     if meshcat is not None:
+        from .replay import RecordOperationForces
+
+        op_ids = [plan.task.operations[h].id for h in sim.timeline.operations]
+        RecordOperationForces(meshcat, arrows, op_ids, sim.timeline.operation_windows,
+                              context.get_time())  # fmt: skip
         meshcat.StopRecording()
         meshcat.PublishRecording()
         if html is not None:
