@@ -151,7 +151,9 @@ def test_start_pose_returned_when_feasible(ctx, X0):
     """A board light enough to hang level from one grasp needs no motion: D = 0."""
     light = ctx.with_board(BoardSpec((0.60, 0.40, 0.02), 0.3))
     q = start_q(light, X0, (G_L, G_R))
-    res = I.find_intermediate(light, X0, "left", G_L, G_R, G_R2, q, rng=0)
+    # (The right elbow at G_R is 0.09 rad from its limit: backing off needs another branch.)
+    params = I.IntersectionParams(pregrasp_m=0.0, retreat_m=0.0)
+    res = I.find_intermediate(light, X0, "left", G_L, G_R, G_R2, q, params, rng=0)
     assert res.D == 0.0
     np.testing.assert_array_equal(res.X_WB, X0)
 
@@ -204,11 +206,13 @@ def test_mtc_shares_one_pose(ctx, X0):
     ]
     recheck(light, res, params)
     assert params.lam * 2.0 * res.D < 1.0
-    # Without MTC: left holds alone at a first pose, then right alone at a second one.
-    first = I.find_intermediate(light, X0, "left", before[0], before[1], after[1], q, rng=0)
-    second = I.find_intermediate(
-        light, first.X_WB, "right", after[1], before[0], after[0], first.configurations[-1].q, rng=0
-    )
+    # Without MTC: left holds alone at a first pose, then right alone at a second one
+    # (found with the hand's retreats and approaches unchecked: with them, none is).
+    bare = I.IntersectionParams(pregrasp_m=0.0, retreat_m=0.0)
+    first = I.find_intermediate(light, X0, "left", before[0], before[1], after[1], q, bare,
+                                rng=0)  # fmt: skip
+    second = I.find_intermediate(light, first.X_WB, "right", after[1], before[0], after[0],
+                                 first.configurations[-1].q, bare, rng=0)  # fmt: skip
     assert second.D > 0.0  # a second board motion
     # Same seed, same shared pose.
     again = I.find_shared_intermediate(light, X0, before, after, q, params, rng=0)

@@ -37,10 +37,13 @@ goes from grasp ``other_before`` to ``other_after`` (either may be None):
 3. (holder g_h, other ``other_after``), both holding;
 4. the straight retreat and approach: with ``pregrasp_m`` > 0, the other arm's open hand
    backed off ``other_before`` and ``other_after`` by ``pregrasp_m`` along their approach
-   axes (z_G), the holder alone, collision-free (the board included), with the IK
-   solution nearest the grasp's (:func:`pregrasp`; a hand that can take a grasp but not
-   come to it, e.g. from below a low board with its wrist over the table, is refused
-   here rather than by the motions).
+   axes (z_G), and off ``other_before`` by ``retreat_m`` too, the holder alone,
+   collision-free (the board included), with the IK solution nearest the grasp's
+   (:func:`pregrasp`; a hand that can take a grasp but not come to it, e.g. from below a
+   low board with its wrist over the table, is refused here rather than by the motions).
+   The motions (:func:`bimanual.motion.plan_motions.reach_path`) approach from the first
+   of 8, 5 and 3 cm that is clear, but retreat the longest distance the arm can follow,
+   usually all 8 cm.
 
 Physics of the seeds
 --------------------
@@ -214,6 +217,14 @@ class IntersectionParams:
             of ``PathOptions.approach_distance_m``): measured on the generated tasks,
             about a third of the regrasps the joint paths rejected had every approach
             start in the table (a hand grasping a low board from below).
+        retreat_m: how far the open hand backs off a grasp it releases, whose pose must
+            be clear too [m]: the motions' retreat (``PathOptions.approach_distance_m``,
+            where the arm can follow it); measured on combined seed 1, a retreat into
+            the table rejected a plan's joint paths.
+        near_rad: the largest joint change [rad] from a grasp's IK solution to the one of
+            its backed-off pose (Feasibility, 4) that counts as joined by the straight
+            motion (a straight 3-8 cm motion changes a joint by about 0.1-0.3 rad where
+            the arm can follow it; a larger change is another branch).
     """
 
     rho: float = 0.3
@@ -239,6 +250,8 @@ class IntersectionParams:
     max_evaluations: int = 2000
     lam: float = 1.0
     pregrasp_m: float = 0.03
+    retreat_m: float = 0.08
+    near_rad: float = 0.5
     limit_floor_rad: float = 0.08
     sigma_floor: float = 0.05
 
@@ -246,6 +259,8 @@ class IntersectionParams:
         positive = ("rho", "sigma", "lam")
         non_negative = (
             "pregrasp_m",
+            "retreat_m",
+            "near_rad",
             "limit_floor_rad",
             "sigma_floor",
             "collision_margin",
@@ -603,11 +618,13 @@ class _Evaluator:
             else:
                 has = todo[self.ik(arm, near, todo)]
                 if has.size:
+                    q_near = self._ik[(arm, near.id)][0][has]
                     q[has], _ = kinematics.best_ik(inv @ self.X[has] @ grasp.X_BG,
-                                                   self.ctx.q7_samples,
-                                                   self._ik[(arm, near.id)][0][has],
-                                                   tie_rtol=1.0,
+                                                   self.ctx.q7_samples, q_near, tie_rtol=1.0,
                                                    min_limit_distance=floor)  # fmt: skip
+                    # Only a solution the straight motion can join counts.
+                    far = np.max(np.abs(q[has] - q_near), axis=-1) > self.params.near_rad
+                    q[has[far]] = np.nan
             if self.params.sigma_floor > 0.0:
                 bad = todo[np.all(np.isfinite(q[todo]), axis=-1)]
                 if bad.size:
@@ -1077,6 +1094,7 @@ def find_intermediate(
     steps = transition_steps(holder, holder_grasp, other_before, other_after)
     checks = steps + pregrasp_steps(holder, holder_grasp, (other_before, other_after),
                                     params.pregrasp_m)  # fmt: skip
+    checks += pregrasp_steps(holder, holder_grasp, (other_before,), params.retreat_m)
     if seeds is not None:
         seeds = np.asarray(seeds, dtype=float).reshape(-1, 4, 4)
         params = replace(params, seed_rounds=1)
@@ -1179,8 +1197,8 @@ class HangTable:
       holder alone with the other arm parked at g_b (collisions); release(None): the
       holder alone with the other arm at ``q_free`` (collisions);
     - take(g_a): the two-arm hold (g_h, g_a);
-    - both: the other arm's open hand backed off the grasp (``params.pregrasp_m``,
-      Feasibility, 4).
+    - both: the other arm's open hand backed off the grasp (``params.pregrasp_m``;
+      release also ``params.retreat_m``; Feasibility, 4).
 
     A regrasp g_b -> g_a is feasible at a pose where ``holds``, release(g_b) and
     take(g_a) all hold, which is exactly the feasibility of that pose for
@@ -1214,7 +1232,7 @@ class HangTable:
         self.n = self.X_WB.shape[0]
         self._limit = 1.0 - self.params.margin
         self._ev = _Evaluator(ctx, self.X_WB, dict(self.q_ref), self.q_ref, self.params)
-        self._both: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._both: dict[object, tuple[np.ndarray, np.ndarray]] = {}
         self._release: dict[object, np.ndarray] = {}
         self.holds = np.zeros(self.n, dtype=bool)
         idx = np.arange(self.n)
@@ -1247,13 +1265,26 @@ class HangTable:
                     alive = alive[stable]
             if alive.size:
                 alive = alive[~ev.collides(step, alive)]
-            for pre in pregrasp_steps(self.holder, self.grasp, (grasp,), self.params.pregrasp_m):
-                if alive.size:
-                    alive = alive[ev.ik(self.other, pre.place[self.other], alive, grasp)]
-                if alive.size:
-                    alive = alive[~ev.collides(pre, alive)]
+            if alive.size:
+                alive = alive[self._off_ok(grasp, alive, self.params.pregrasp_m)]
             val[alive] = True
             known[todo] = True
+        return val[idx]
+
+    def _off_ok(self, grasp: Grasp, idx: np.ndarray, distance_m: float) -> np.ndarray:
+        """Whether the other arm's open hand backed off ``grasp`` by ``distance_m`` is
+        clear while the holder holds alone, at poses idx (where the grasp's IK exists;
+        Feasibility, 4), cached per pose."""
+        val, known = self._both.setdefault(
+            (grasp.id, distance_m), (np.ones(self.n, dtype=bool), np.zeros(self.n, dtype=bool))
+        )
+        todo = idx[~known[idx]]
+        for pre in pregrasp_steps(self.holder, self.grasp, (grasp,), distance_m):
+            alive = todo[self._ev.ik(self.other, pre.place[self.other], todo, grasp)]
+            alive = alive[~self._ev.collides(pre, alive)] if alive.size else alive
+            val[todo] = False
+            val[alive] = True
+        known[todo] = True
         return val[idx]
 
     def release(self, other_before: Grasp | None, q_free=None) -> np.ndarray:
@@ -1277,6 +1308,7 @@ class HangTable:
         else:
             ev = self._ev
             idx = idx[self._both_ok(other_before, idx)]
+            idx = idx[self._off_ok(other_before, idx, self.params.retreat_m)]
             step = HoldStep("alone", {h: self.grasp, o: None},
                             {h: self.grasp, o: other_before}, parked=(o,))  # fmt: skip
         if idx.size:
@@ -1407,6 +1439,8 @@ def find_shared_intermediate(
         b, a = dict(zip(ARMS, before, strict=True)), dict(zip(ARMS, after, strict=True))
         pre = pregrasp_steps(other, b[other], (b[first], a[first]), params.pregrasp_m)
         pre += pregrasp_steps(first, a[first], (b[other], a[other]), params.pregrasp_m)
+        pre += pregrasp_steps(other, b[other], (b[first],), params.retreat_m)
+        pre += pregrasp_steps(first, a[first], (b[other],), params.retreat_m)
 
         def seeds(round_, grasps=grasps):
             n = params.num_seeds
