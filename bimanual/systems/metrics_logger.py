@@ -78,7 +78,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
 
 from ..core.plan import ARMS
 
@@ -203,6 +203,40 @@ class MetricsLogger(LeafSystem):
             "contact_results", AbstractValue.Make(ContactResults())
         )
         self.DeclareVectorOutputPort("row", ROW_SIZE, self.CalcRow)
+        # The row's vector inputs: (port name, row slice, only its first entry).
+        S = FIELD_SLICES
+        fields = [(f"{arm}.state", slice(S[f"q_{arm}"].start, S[f"v_{arm}"].stop), False)
+                  for arm in ARMS]  # fmt: skip
+        fields += [(n, S[n], False) for n in ("board_state", "active_operation", "segment",
+                                              "grasp_state", "qp_status")]  # fmt: skip
+        for name, field in (("torque_commanded", "tau"), ("feedforward_torque", "tau_ff"),
+                            ("pose_desired", "pose_desired")):  # fmt: skip
+            fields += [(f"{arm}.{name}", S[f"{field}_{arm}"], False) for arm in ARMS]
+        fields += [(f"{arm}.gripper_state", S[f"opening_{arm}"], True) for arm in ARMS]
+        self._vector_fields = fields
+        self._optional = {
+            "active_operation", "segment", "grasp_state", "qp_status",
+            *(f"{arm}.{n}" for arm in ARMS
+              for n in ("feedforward_torque", "gripper_state", "pose_desired")),
+        }  # fmt: skip
+        # What an unconnected optional input logs (module docstring), and no contacts.
+        default = np.zeros(ROW_SIZE)
+        default[S["active_operation"]] = -1.0
+        default[S["segment"]] = -1.0
+        contacts = np.zeros((len(CONTACT_CLASSES), 4))
+        contacts[:, 2:] = -1.0
+        default[S["contacts"]] = contacts.reshape(-1)
+        self._default_row = default
+        self._no_contacts = contacts.reshape(-1)
+        self._frames = [
+            (self._tcp_body[arm], self._joint7[arm], S[f"X_WTcp_{arm}"], S[f"F_joint7_{arm}"])
+            for arm in ARMS
+        ]
+        self._present_entry = self.DeclareCacheEntry(
+            "present_inputs",
+            ValueProducer(allocate=AbstractValue.Make([]).Clone, calc=self._CalcPresent),
+            prerequisites_of_calc={self.nothing_ticket()},
+        )
 
     def BodyNames(self) -> list[str]:
         """``"<model instance>::<body>"`` of every plant body, by body index."""
@@ -225,11 +259,13 @@ class MetricsLogger(LeafSystem):
 
     def _contacts(self, context: Context) -> np.ndarray:
         """The contacts field of a row (module docstring)."""
+        if not self._contact_results.HasValue(context):
+            return self._no_contacts
+        results = self._contact_results.Eval(context)
+        if not (results.num_point_pair_contacts() or results.num_hydroelastic_contacts()):
+            return self._no_contacts
         out = np.zeros((len(CONTACT_CLASSES), 4))
         out[:, 2:] = -1.0
-        if not self._contact_results.HasValue(context):
-            return out.reshape(-1)
-        results = self._contact_results.Eval(context)
         found = []
         for i in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(i)
@@ -269,34 +305,33 @@ class MetricsLogger(LeafSystem):
             out[name] = block[:, 0].copy() if block.shape[1] == 1 else block.copy()
         return out
 
-    def _value(self, context: Context, name: str, default: float = 0.0) -> np.ndarray:
-        port = self._ports[name]
-        if port.HasValue(context):
-            return port.Eval(context)
-        return np.full(port.size(), default)
+    def _CalcPresent(self, context: Context, value: AbstractValue) -> None:
+        """The vector inputs that have a value, (port, row slice, first entry only) in
+        row order (the others keep their defaults in the row). A cache entry without
+        prerequisites: decided on a context's first row and kept, since the connections
+        are fixed once the Diagram is built (a value fixed on an optional input of a
+        context after its first row is not seen: fix it before)."""
+        present = []
+        for name, sl, first in self._vector_fields:
+            port = self._ports[name]
+            if port.HasValue(context):
+                present.append((port, sl, first))
+            elif name not in self._optional:
+                port.Eval(context)  # raises: a required input is not connected
+        value.set_value(present)
 
     def CalcRow(self, context: Context, output: BasicVector) -> None:
-        row = np.zeros(ROW_SIZE)
-        S = FIELD_SLICES
-        for arm in ARMS:
-            x = self._ports[f"{arm}.state"].Eval(context)
-            row[S[f"q_{arm}"]] = x[:7]
-            row[S[f"v_{arm}"]] = x[7:]
-            row[S[f"tau_{arm}"]] = self._ports[f"{arm}.torque_commanded"].Eval(context)
-            row[S[f"tau_ff_{arm}"]] = self._value(context, f"{arm}.feedforward_torque")
-            row[S[f"opening_{arm}"]] = self._value(context, f"{arm}.gripper_state")[0]
-            row[S[f"pose_desired_{arm}"]] = self._value(context, f"{arm}.pose_desired")
-        row[S["board_state"]] = self._ports["board_state"].Eval(context)
-        row[S["active_operation"]] = self._value(context, "active_operation", -1.0)
-        row[S["segment"]] = self._value(context, "segment", -1.0)
-        row[S["grasp_state"]] = self._value(context, "grasp_state")
-        row[S["qp_status"]] = self._value(context, "qp_status")
+        row = self._default_row.copy()
+        for port, sl, first in self._present_entry.Eval(context):
+            x = port.Eval(context)
+            row[sl] = x[0] if first else x
         poses = self._body_poses.Eval(context)
         forces = self._reaction_forces.Eval(context)
-        for arm in ARMS:
-            X = poses[self._tcp_body[arm]]
-            row[S[f"X_WTcp_{arm}"]] = np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
-            F = forces[self._joint7[arm]]
-            row[S[f"F_joint7_{arm}"]] = np.r_[F.rotational(), F.translational()]
-        row[S["contacts"]] = self._contacts(context)
+        for body, joint, s_pose, s_force in self._frames:
+            X = poses[body]
+            row[s_pose.start : s_pose.start + 3] = X.translation()
+            row[s_pose.start + 3 : s_pose.stop] = X.rotation().ToQuaternion().wxyz()
+            F = forces[joint]
+            row[s_force] = F.get_coeffs()  # [rotational; translational]
+        row[FIELD_SLICES["contacts"]] = self._contacts(context)
         output.SetFromVector(row)
