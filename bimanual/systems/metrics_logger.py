@@ -78,7 +78,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from ..core.plan import ARMS
 
@@ -203,7 +203,7 @@ class MetricsLogger(LeafSystem):
             "contact_results", AbstractValue.Make(ContactResults())
         )
         self.DeclareVectorOutputPort("row", ROW_SIZE, self.CalcRow)
-        # The row's vector inputs: (port name, row slice, only its first entry).
+        # The row's vector inputs: (port, row slice, only its first entry, optional).
         S = FIELD_SLICES
         fields = [(f"{arm}.state", slice(S[f"q_{arm}"].start, S[f"v_{arm}"].stop), False)
                   for arm in ARMS]  # fmt: skip
@@ -213,12 +213,14 @@ class MetricsLogger(LeafSystem):
                             ("pose_desired", "pose_desired")):  # fmt: skip
             fields += [(f"{arm}.{name}", S[f"{field}_{arm}"], False) for arm in ARMS]
         fields += [(f"{arm}.gripper_state", S[f"opening_{arm}"], True) for arm in ARMS]
-        self._vector_fields = fields
-        self._optional = {
+        optional = {
             "active_operation", "segment", "grasp_state", "qp_status",
             *(f"{arm}.{n}" for arm in ARMS
               for n in ("feedforward_torque", "gripper_state", "pose_desired")),
         }  # fmt: skip
+        self._vector_fields = [
+            (self._ports[name], sl, first, name in optional) for name, sl, first in fields
+        ]
         # What an unconnected optional input logs (module docstring), and no contacts.
         default = np.zeros(ROW_SIZE)
         default[S["active_operation"]] = -1.0
@@ -232,11 +234,6 @@ class MetricsLogger(LeafSystem):
             (self._tcp_body[arm], self._joint7[arm], S[f"X_WTcp_{arm}"], S[f"F_joint7_{arm}"])
             for arm in ARMS
         ]
-        self._present_entry = self.DeclareCacheEntry(
-            "present_inputs",
-            ValueProducer(allocate=AbstractValue.Make([]).Clone, calc=self._CalcPresent),
-            prerequisites_of_calc={self.nothing_ticket()},
-        )
 
     def BodyNames(self) -> list[str]:
         """``"<model instance>::<body>"`` of every plant body, by body index."""
@@ -305,24 +302,13 @@ class MetricsLogger(LeafSystem):
             out[name] = block[:, 0].copy() if block.shape[1] == 1 else block.copy()
         return out
 
-    def _CalcPresent(self, context: Context, value: AbstractValue) -> None:
-        """The vector inputs that have a value, (port, row slice, first entry only) in
-        row order (the others keep their defaults in the row). A cache entry without
-        prerequisites: decided on a context's first row and kept, since the connections
-        are fixed once the Diagram is built (a value fixed on an optional input of a
-        context after its first row is not seen: fix it before)."""
-        present = []
-        for name, sl, first in self._vector_fields:
-            port = self._ports[name]
-            if port.HasValue(context):
-                present.append((port, sl, first))
-            elif name not in self._optional:
-                port.Eval(context)  # raises: a required input is not connected
-        value.set_value(present)
-
     def CalcRow(self, context: Context, output: BasicVector) -> None:
         row = self._default_row.copy()
-        for port, sl, first in self._present_entry.Eval(context):
+        # An optional input without a value keeps its default. HasValue costs about
+        # 2.5 us a port here; a per-context cache of it would miss values fixed later.
+        for port, sl, first, optional in self._vector_fields:
+            if optional and not port.HasValue(context):
+                continue
             x = port.Eval(context)
             row[sl] = x[0] if first else x
         poses = self._body_poses.Eval(context)
