@@ -14,6 +14,8 @@ which stays the reference (the tests compare the two):
   tube, collision, cooperation, joint bounds);
 - :func:`qp_solve`: the QP ``min 0.5 x^T G x + g^T x`` s.t. ``L <= M x <= U`` by the dual
   active-set method of Goldfarb and Idnani (1983), then the check of the solution.
+- :func:`posture_terms`: the posture term's Q, b and constant (``BimanualQP._posture``'s
+  numpy: the damped null-space projector of each arm with a reference);
 - :func:`hold_torques`: ``J(q)^T [R m; R f]`` of the hold feed-forward
   (:meth:`bimanual.systems.hold_feedforward.HoldFeedforward.CalcTorques`, with
   ``kinematics.pose_and_jacobian``).
@@ -73,6 +75,78 @@ NUM_P = 22
 #: whose rate barely depends on the joints would otherwise ask for a closing speed of
 #: about the square root of its rounding errors).
 COLL_DECEL_FLOOR = 1e-3
+
+
+@_njit
+def posture_terms(J, q, R, active, gain, speed_max, mu, k_posture, Q, b):
+    """Adds the posture term of the arms with ``active[a]`` to Q (n, n) and b (n,) in
+    place and returns its constant (``BimanualQP._posture``): per arm, with v the
+    reference velocity ``clip(gain (R_a - q_a), +-speed_max)`` and the projector
+    ``N = I - J^T (J J^T + mu^2 I)^-1 J`` (symmetric, so P = N N = N^T N),
+    ``Q_aa += 2 k P``, ``b_a -= 2 k P v``, constant ``k v^T P v``. J (2, 6, 7) the TCP
+    Jacobians, q and R (2, 7). (J J^T + mu^2 I) is solved by Cholesky (it is positive
+    definite), where the numpy version uses LU: the same to rounding."""
+    total = 0.0
+    k2 = 2.0 * k_posture
+    A = np.empty((6, 6))
+    X = np.empty((6, 7))
+    N = np.empty((7, 7))
+    v = np.empty(7)
+    for a in range(2):
+        if not active[a]:
+            continue
+        Ja = J[a]
+        for i in range(6):
+            for j in range(i + 1):
+                s = 0.0
+                for k in range(7):
+                    s += Ja[i, k] * Ja[j, k]
+                A[i, j] = s
+            A[i, i] += mu * mu
+        # Cholesky A = L L^T in the lower triangle of A.
+        for j in range(6):
+            s = A[j, j]
+            for k in range(j):
+                s -= A[j, k] * A[j, k]
+            A[j, j] = math.sqrt(s)
+            for i in range(j + 1, 6):
+                s = A[i, j]
+                for k in range(j):
+                    s -= A[i, k] * A[j, k]
+                A[i, j] = s / A[j, j]
+        # X = A^-1 J, column by column.
+        for c in range(7):
+            for i in range(6):
+                s = Ja[i, c]
+                for k in range(i):
+                    s -= A[i, k] * X[k, c]
+                X[i, c] = s / A[i, i]
+            for i in range(5, -1, -1):
+                s = X[i, c]
+                for k in range(i + 1, 6):
+                    s -= A[k, i] * X[k, c]
+                X[i, c] = s / A[i, i]
+        for i in range(7):
+            for j in range(7):
+                s = 0.0
+                for k in range(6):
+                    s += Ja[k, i] * X[k, j]
+                N[i, j] = (1.0 if i == j else 0.0) - s
+            e = gain * (R[a, i] - q[a, i])
+            v[i] = min(max(e, -speed_max), speed_max)
+        o = 7 * a
+        for i in range(7):
+            pv = 0.0
+            for j in range(7):
+                s = 0.0
+                for k in range(7):
+                    s += N[i, k] * N[k, j]
+                Q[o + i, o + j] += k2 * s
+                pv += s * v[j]
+            b[o + i] -= k2 * pv
+            total += v[i] * pv
+    return k_posture * total
+
 
 # Outcomes of qp_solve.
 SOLVED = 0

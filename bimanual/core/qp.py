@@ -721,6 +721,7 @@ class BimanualQP:
         self._u = np.empty(NUM_VARS)
         self._kcheck = np.empty(3)
         self._held_memo = {}
+        self._posture_active = np.zeros(2, dtype=np.bool_)
         if self.collision_model is not None:
             self._w_board = np.full(2, self.collision_model.board_size[2])
 
@@ -1069,10 +1070,17 @@ class BimanualQP:
                 active.append(a)
         if not active:
             return 0.0
+        mu = POSTURE_DAMPING if p.posture_damping is None else p.posture_damping
+        if self._compiled:
+            mask = self._posture_active
+            mask[0], mask[1] = 0 in active, 1 in active
+            return _kernels.posture_terms(
+                self._J, q, R, mask, p.posture_gain, p.posture_speed_max, mu, p.k_posture,
+                self._Q, self._b,
+            )  # fmt: skip
         idx = active[0] if len(active) == 1 else slice(None)
         J = self._J[idx]
         v = np.clip(p.posture_gain * (R[idx] - q[idx]), -p.posture_speed_max, p.posture_speed_max)
-        mu = POSTURE_DAMPING if p.posture_damping is None else p.posture_damping
         N = _EYE7 - np.swapaxes(J, -1, -2) @ np.linalg.solve(J @ np.swapaxes(J, -1, -2)
                                                               + mu**2 * _EYE6, J)  # fmt: skip
         P = N @ N  # N is symmetric
