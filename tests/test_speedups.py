@@ -108,3 +108,92 @@ def test_logger_without_its_optional_inputs_logs_their_defaults():
     fields = MetricsLogger.Split(out.value()[:, None])
     assert fields["segment"][0] == -1.0 and fields["active_operation"][0] == -1.0
     assert not fields["pose_desired_left"].any() and not fields["qp_status"].any()
+    # A value fixed on an optional input after the first row is logged from then on.
+    logger.GetInputPort("segment").FixValue(context, [3.0])
+    logger.CalcRow(context, out)
+    assert MetricsLogger.Split(out.value()[:, None])["segment"][0] == 3.0
+
+
+def _old_pose_from_vector(x):
+    x = np.asarray(x, dtype=float)
+    p, quat = x[:3], x[3:7]
+    n = float(np.sqrt(quat @ quat))
+    if not (np.isfinite(x).all() and n > 1e-12):
+        return None
+    w, qx, qy, qz = quat / n
+    X = np.eye(4)
+    X[:3, :3] = [
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
+        [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)],
+        [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)],
+    ]
+    X[:3, 3] = p
+    return X
+
+
+def test_pose_from_vector_equals_the_numpy_version():
+    from bimanual.systems.qp_controller import pose_from_vector
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x = rng.normal(size=7)
+        np.testing.assert_allclose(pose_from_vector(x), _old_pose_from_vector(x), atol=1e-15)
+    for bad in ([0, 0, 0, 0, 0, 0, 0], [0, 0, np.nan, 1, 0, 0, 0], [0, 0, 0, np.inf, 0, 0, 0]):
+        assert pose_from_vector(np.array(bad, dtype=float)) is None
+
+
+@pytest.mark.parametrize("active", [(0,), (1,), (0, 1)])
+def test_compiled_posture_term_equals_numpy(active):
+    from bimanual.core import _kernels
+    from bimanual.core.qp import BimanualQP, QPParams
+
+    if not _kernels.AVAILABLE:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(len(active) + 10 * active[0])
+    X_WBase = {a: np.eye(4) for a in ARMS}
+    for mu in (None, 0.1):
+        qps = [BimanualQP(QPParams(compiled=c, posture_damping=mu), X_WBase=X_WBase)
+               for c in (True, False)]  # fmt: skip
+        for _ in range(20):
+            q = rng.uniform(-1.5, 1.5, size=(2, 7))
+            refs = [q[a] + rng.normal(scale=0.8, size=7) if a in active else None for a in (0, 1)]
+            J = rng.normal(size=(2, 6, 7))
+            n = qps[0]._Q.shape[0]
+            Q0, b0 = rng.normal(size=(n, n)), rng.normal(size=n)
+            out = []
+            for qp in qps:
+                qp._J[:] = J
+                qp._Q[:], qp._b[:] = Q0, b0
+                c = qp._posture(q, refs)
+                out.append((qp._Q.copy(), qp._b.copy(), c))
+            (Qc, bc, cc), (Qn, bn, cn) = out
+            np.testing.assert_allclose(Qc, Qn, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(bc, bn, rtol=1e-9, atol=1e-12)
+            assert cc == pytest.approx(cn, rel=1e-9, abs=1e-15)
+
+
+def test_grasp_planner_memos_give_the_direct_values():
+    from scipy.spatial.transform import Rotation
+
+    from bimanual.systems.grasp_planner import GraspPlanner
+
+    plan = regrasp_plan()
+    planner = GraspPlanner(plan)
+    context = planner.CreateDefaultContext()
+    relative = planner.GetOutputPort("grasp_relative_pose")
+    wrench = {a: planner.GetOutputPort(f"{a}.hold_wrench") for a in ARMS}
+    end = planner.timeline().end_s
+    seen = set()
+    for t in np.linspace(0.0, end, 97):
+        context.SetTime(t)
+        X = planner.GraspRelativePose(t)
+        expected = np.zeros(7)
+        if X is not None:
+            quat = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
+            expected = np.r_[X[:3, 3], quat]
+        seen.add(X is None)
+        np.testing.assert_array_equal(relative.Eval(context), expected)
+        w = planner._wrenches.wrenches(t)
+        for arm in ARMS:
+            np.testing.assert_array_equal(wrench[arm].Eval(context), w[arm])
+    assert seen == {True, False}  # both arms' welds on, and not

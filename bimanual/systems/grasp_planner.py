@@ -650,6 +650,8 @@ class GraspPlanner(LeafSystem):
                 g = config.grasp[arm]
                 if g is not None:
                     self._X_BG[arm][g.id] = np.asarray(g.X_BG, dtype=float)
+        self._relative_memo: dict[tuple, np.ndarray] = {}
+        self._wrench_memo: tuple | None = None
         self.DeclareVectorOutputPort(
             "grasp_relative_pose", 7, self.CalcGraspRelativePose, prerequisites_of_calc=time_only
         )
@@ -707,12 +709,18 @@ class GraspPlanner(LeafSystem):
         return np.linalg.inv(self._X_BG["left"][on["left"]]) @ self._X_BG["right"][on["right"]]
 
     def CalcGraspRelativePose(self, context: Context, output: BasicVector) -> None:
-        X = self.GraspRelativePose(context.get_time())
-        if X is None:
-            output.SetFromVector(np.zeros(7))
-            return
-        quat = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
-        output.SetFromVector(np.r_[X[:3, 3], quat])
+        # Constant while the same welds are on: computed once per pair of grasps.
+        on = self._timeline.welds_at(context.get_time())
+        key = (on["left"], on["right"])
+        x = self._relative_memo.get(key)
+        if x is None:
+            x = np.zeros(7)
+            if None not in key:
+                X = np.linalg.inv(self._X_BG["left"][key[0]]) @ self._X_BG["right"][key[1]]
+                quat = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
+                x = np.r_[X[:3, 3], quat]
+            self._relative_memo[key] = x
+        output.SetFromVector(x)
 
     def CalcSegment(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self._timeline.segment_at(context.get_time())))
@@ -725,4 +733,7 @@ class GraspPlanner(LeafSystem):
         return EventStatus.Succeeded()
 
     def CalcHoldWrench(self, context: Context, output: BasicVector, arm: str) -> None:
-        output.SetFromVector(self._wrenches.wrenches(context.get_time())[arm])
+        t = context.get_time()
+        if self._wrench_memo is None or self._wrench_memo[0] != t:  # both arms at once
+            self._wrench_memo = (t, self._wrenches.wrenches(t))
+        output.SetFromVector(self._wrench_memo[1][arm])

@@ -22,20 +22,22 @@ BOARD_STATE_SIZE = 13  # [quaternion wxyz, p_WB, w_WB, v_WB] of a free body
 def pose_from_vector(x: np.ndarray) -> np.ndarray | None:
     """X (4, 4) from [p (3), quaternion wxyz (4)] (normalised), None if the quaternion is
     zero or an entry is not finite."""
-    x = np.asarray(x, dtype=float)
-    p, quat = x[:3], x[3:7]
-    n = float(np.sqrt(quat @ quat))
-    if not (np.isfinite(x).all() and n > 1e-12):
+    values = np.asarray(x, dtype=float).reshape(-1).tolist()
+    if not all(map(math.isfinite, values)):
         return None
-    w, qx, qy, qz = quat / n
-    X = np.eye(4)
-    X[:3, :3] = [
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
-        [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)],
-        [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)],
-    ]
-    X[:3, 3] = p
-    return X
+    px, py, pz, w, qx, qy, qz = values[:7]  # Python floats: a tick's two poses in a few us
+    n = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+    if not n > 1e-12:
+        return None
+    w, qx, qy, qz = w / n, qx / n, qy / n, qz / n
+    return np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy), px],
+            [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx), py],
+            [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy), pz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 class QPController(LeafSystem):
