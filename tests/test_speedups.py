@@ -197,3 +197,20 @@ def test_grasp_planner_memos_give_the_direct_values():
         for arm in ARMS:
             np.testing.assert_array_equal(wrench[arm].Eval(context), w[arm])
     assert seen == {True, False}  # both arms' welds on, and not
+
+
+@pytest.mark.slow
+def test_sampled_paths_evaluate_as_the_reference(sim):
+    sim, _ = sim
+    source = sim.promp_source
+    checked = 0
+    for k in range(len(sim.timeline.segments)):
+        for arm in ARMS:
+            path = source.path(k, arm)
+            end = path.duration_s
+            ts = np.r_[np.linspace(-0.1, end + 0.2, 53), path.t[: min(len(path.t), 5)]]
+            for t in ts:
+                for got, ref in zip(path.evaluate(t), path.evaluate_reference(t), strict=True):
+                    np.testing.assert_array_equal(got, ref)
+                checked += 1
+    assert checked > 100

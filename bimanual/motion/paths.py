@@ -10,8 +10,10 @@ full) follows them.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import functools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -124,6 +126,16 @@ class SampledPath:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "quat", _quat_wxyz(self.X[:, :3, :3]))
+        object.__setattr__(self, "_packed", None)
+
+    def _pack(self) -> tuple[list[float], np.ndarray]:
+        """The sample times as floats and the samples as rows [p (3), quat (4), V (6),
+        tube (2)], for :meth:`evaluate` (made on its first call: one interpolation of
+        one row, where the fields one by one cost a dozen numpy calls)."""
+        rows = np.hstack([self.X[:, :3, 3], self.quat, self.V, self.tube])
+        packed = ([float(v) for v in self.t], rows)
+        object.__setattr__(self, "_packed", packed)
+        return packed
 
     @classmethod
     def constant(cls, X: np.ndarray, tube: np.ndarray) -> SampledPath:
@@ -145,6 +157,20 @@ class SampledPath:
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pose (7,) [p; quat wxyz], twist (6,), tube (2,)) at time t [s] (clamped)."""
+        ts, rows = self._packed or self._pack()
+        n = len(ts)
+        i = min(max(bisect.bisect_right(ts, t) - 1, 0), n - 2)
+        dt = ts[i + 1] - ts[i]
+        a = min(max((t - ts[i]) / dt, 0.0), 1.0) if dt > 0 else 0.0
+        x = (1.0 - a) * rows[i] + a * rows[i + 1]
+        q = x[3:7]
+        x[3:7] = q / math.sqrt(float(q @ q))
+        V = x[7:13] if t <= ts[-1] else np.zeros(6)  # at rest after the end
+        return x[:7], V, x[13:15]
+
+    def evaluate_reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`evaluate` field by field in numpy (the reference the tests compare it
+        with)."""
         n = len(self.t)
         i = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, n - 2))
         dt = self.t[i + 1] - self.t[i]
