@@ -152,14 +152,16 @@ class _ArmCommand(LeafSystem):
         self._v = self.DeclareVectorInputPort("velocity", panda.NUM_JOINTS)
         self._tau = self.DeclareVectorInputPort("feedforward_torque", panda.NUM_JOINTS)
         self._w = self.DeclareVectorInputPort("gripper_position", 1)
-        # Outputs depend on the inputs only (not on time or state): cached between steps
-        # while the commands do not change.
-        inputs_only = {self.all_input_ports_ticket()}
+        # Each output depends on its own inputs only (not on time or state): cached
+        # between steps while they do not change (the position command changes at every
+        # step, the feed-forward at the control rate: separate prerequisites keep the
+        # feed-forward's output cached meanwhile).
+        commands = {self._q.ticket(), self._v.ticket(), self._w.ticket()}
         self.DeclareVectorOutputPort(
-            "desired_state", 2 * _NQ, self.CalcDesiredState, prerequisites_of_calc=inputs_only
+            "desired_state", 2 * _NQ, self.CalcDesiredState, prerequisites_of_calc=commands
         )
         self.DeclareVectorOutputPort(
-            "feedforward", _NQ, self.CalcFeedforward, prerequisites_of_calc=inputs_only
+            "feedforward", _NQ, self.CalcFeedforward, prerequisites_of_calc={self._tau.ticket()}
         )
 
     def CalcDesiredState(self, context: Context, output) -> None:
@@ -168,7 +170,7 @@ class _ArmCommand(LeafSystem):
         if self._v.HasValue(context):
             x[_NQ : _NQ + 7] = self._v.Eval(context)
         width = self._w.Eval(context)[0] if self._w.HasValue(context) else self._default_opening
-        x[7:9] = min(max(0.5 * width, 0.0), panda.FINGER_TRAVEL)
+        x[7:9] = min(max(0.5 * float(width), 0.0), panda.FINGER_TRAVEL)
         output.SetFromVector(x)
 
     def CalcFeedforward(self, context: Context, output) -> None:
