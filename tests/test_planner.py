@@ -286,7 +286,7 @@ def test_motion_check_is_given_up_after_its_budget_and_the_plan_says_so():
     search goes on without it, the plan is valid, and its stats say it is not checked
     (and that keep_branches ran instead)."""
     task = generate_task("drilling", 1)
-    small = replace(FAST, motion_check=True)
+    small = replace(FAST, motion_check="rollout")
     plan = plan_task(task, seed=1, params=replace(small, motion_check_budget=0))
     assert validate_plan(plan).ok, validate_plan(plan).problems
     assert plan.stats["motion_checked"] is False
@@ -296,8 +296,9 @@ def test_motion_check_is_given_up_after_its_budget_and_the_plan_says_so():
 
 
 def test_the_motion_check_is_named_and_true_and_false_keep_their_meaning():
-    assert PlannerParams().motion_check == "rollout"
-    assert PlannerParams(motion_check=True).motion_check == "rollout"
+    assert PlannerParams().motion_check == "paths"
+    assert PlannerParams(motion_check=True).motion_check == "paths"
+    assert PlannerParams(motion_check="rollout").motion_check == "rollout"
     assert PlannerParams(motion_check=False).motion_check == "none"
     assert PlannerParams(motion_check="paths").motion_check == "paths"
     with pytest.raises(PlannerError, match="motion_check must be one of"):

@@ -253,11 +253,11 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
     assert data["planner"] == "ours" and data["plan"] is None
     assert data["execution_time_s"] is not None and data["planning_time_s"] > 0
     assert data["success"] is True, data["reason"]
-    # The plan it simulated is our planner's with its defaults (the rollout check) and
+    # The plan it simulated is our planner's with its defaults (the joint paths) and
     # seed 0, as the library gives it, and it passes the plan checker.
     made = Plan.load(plan_out)
     assert made.planner["name"] == "ours" and made.planner["seed"] == 0
-    assert made.planner["params"]["motion_check"] == PlannerParams().motion_check == "rollout"
+    assert made.planner["params"]["motion_check"] == PlannerParams().motion_check == "paths"
     expected = get_planner("ours")(load_task(task_path), seed=0)
     assert _plan_data(made) == _plan_data(expected)
     assert validate_plan(made).ok
@@ -275,8 +275,13 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
 def _plan_data(plan: Plan) -> dict:
     """A plan's JSON without its timings and the scenario it names (the command records
     the scenario file it was given)."""
+    def timeless(x):
+        if isinstance(x, dict):
+            return {k: timeless(v) for k, v in x.items() if not k.endswith("_s")}
+        return x
+
     d = plan.to_json()
-    d["stats"] = {k: v for k, v in d["stats"].items() if not k.endswith("_s")}
+    d["stats"] = timeless(d["stats"])  # (the joint paths' and edge checks' times too)
     d.pop("scenario", None)
     return d
 

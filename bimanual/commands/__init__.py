@@ -76,10 +76,10 @@ def add_planner_args(p: argparse.ArgumentParser, when: str = "") -> None:
     p.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
     p.add_argument("--no-motion-check", action="store_true",
                    help="ours, ablation: plan without the motion check (faster; the motions "
-                        "are not played first)")  # fmt: skip
+                        "are not checked, the simulation makes them)")  # fmt: skip
     p.add_argument("--motion-check", choices=("paths", "rollout", "none"), default=None,
-                   help="ours, ablation: how the motions are checked (default rollout; paths: "
-                        "every motion a joint path, README)")  # fmt: skip
+                   help="ours, ablation: how the motions are checked (default paths: every "
+                        "motion a joint path, README; rollout: played first)")  # fmt: skip
     add_workers_arg(p, "building the performance map (ours) when it is not cached", None)
 
 

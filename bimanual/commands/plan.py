@@ -73,7 +73,7 @@ def planning_line(name: str, task, seed: int, kwargs: dict) -> str:
     check = ""
     if name in MOTION_CHECKED:
         params = kwargs.get("params")
-        mode = "rollout" if params is None else getattr(params, "motion_check", "rollout")
+        mode = "paths" if params is None else getattr(params, "motion_check", "paths")
         check = ", motion check " + ("off" if mode == "none" else mode)
     return (f"planning {len(task)} operations with {name} (seed {seed}{check}); this can "
             "take minutes")  # fmt: skip

@@ -43,7 +43,7 @@ goes from grasp ``other_before`` to ``other_after`` (either may be None):
    low board with its wrist over the table, is refused here rather than by the motions).
    The motions (:func:`bimanual.motion.plan_motions.reach_path`) approach from the first
    of 8, 5 and 3 cm that is clear, but retreat the longest distance the arm can follow,
-   usually all 8 cm.
+   usually all 8 cm (``retreat_m``, off by default: see its measurement).
 
 Physics of the seeds
 --------------------
@@ -218,13 +218,15 @@ class IntersectionParams:
             about a third of the regrasps the joint paths rejected had every approach
             start in the table (a hand grasping a low board from below).
         retreat_m: how far the open hand backs off a grasp it releases, whose pose must
-            be clear too [m]: the motions' retreat (``PathOptions.approach_distance_m``,
-            where the arm can follow it); measured on combined seed 1, a retreat into
-            the table rejected a plan's joint paths.
-        near_rad: the largest joint change [rad] from a grasp's IK solution to the one of
+            be clear too [m]; 0: not checked (the default). The motions retreat the
+            longest distance the arm can follow, usually 8 cm, so 0.08 matches them
+            better, but measured (drilling seeds 0 and 1, with ``near_rad`` 0.5) it left
+            drilling 1 without a plan (no regrasp into its fourth operation passes)
+            where without it the joint paths plan it.
+        near_rad: the largest joint change [rad] from a grasp's IK solution to that of
             its backed-off pose (Feasibility, 4) that counts as joined by the straight
-            motion (a straight 3-8 cm motion changes a joint by about 0.1-0.3 rad where
-            the arm can follow it; a larger change is another branch).
+            motion (another branch is not); 0: not checked (the default: with 0.5 the
+            search took other intermediates and drilling 1 ran out of rejections).
     """
 
     rho: float = 0.3
@@ -250,8 +252,8 @@ class IntersectionParams:
     max_evaluations: int = 2000
     lam: float = 1.0
     pregrasp_m: float = 0.03
-    retreat_m: float = 0.08
-    near_rad: float = 0.5
+    retreat_m: float = 0.0
+    near_rad: float = 0.0
     limit_floor_rad: float = 0.08
     sigma_floor: float = 0.05
 
@@ -622,9 +624,9 @@ class _Evaluator:
                     q[has], _ = kinematics.best_ik(inv @ self.X[has] @ grasp.X_BG,
                                                    self.ctx.q7_samples, q_near, tie_rtol=1.0,
                                                    min_limit_distance=floor)  # fmt: skip
-                    # Only a solution the straight motion can join counts.
-                    far = np.max(np.abs(q[has] - q_near), axis=-1) > self.params.near_rad
-                    q[has[far]] = np.nan
+                    if self.params.near_rad > 0.0:  # a straight motion joins it
+                        far = np.max(np.abs(q[has] - q_near), axis=-1) > self.params.near_rad
+                        q[has[far]] = np.nan
             if self.params.sigma_floor > 0.0:
                 bad = todo[np.all(np.isfinite(q[todo]), axis=-1)]
                 if bad.size:

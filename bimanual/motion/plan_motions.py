@@ -115,6 +115,12 @@ class MotionParams:
             (:func:`carry_pivots`).
         reach_rounds: rounds of choosing a reach's end joints anew when no free-space
             path joins the ones chosen.
+        middle_sigma_floor: a reach's free-space middle whose smallest singular value of
+            the TCP Jacobian drops below this (or below its ends', if lower) is not
+            taken: the simulation tracks the TCP path, and through a near-singular wrist
+            it falls behind (measured: drilling seed 4's first reach turned the wrist
+            through sigma_min 0.014, and the QP held the hand up to 62 mm off its path
+            for 1.1 s; with the floor the chain chose other ends).
     """
 
     redundancy: RedundancyParams = field(default_factory=RedundancyParams)
@@ -132,6 +138,7 @@ class MotionParams:
     max_motion_s: float = 30.0
     reach_rounds: int = 4
     pivot_rounds: int = 6
+    middle_sigma_floor: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("sample_m", "sample_rad", "max_tcp_speed_m_s", "max_tcp_rate_rad_s",
@@ -964,8 +971,9 @@ def plan_motions(
         "pivots": {int(k): int(v) for k, v in pivots.items()},
         "chains_s": t_chains,
         "worst_utilisation": worst,
-        "min_margin_rad": float(margins(Q).min()) if len(Q) else float("nan"),
-        "min_sigma": float(kinematics.min_singular_value(Q).min()) if len(Q) else float("nan"),
+        # (None without motions: a plan's stats are JSON, and NaN is none of its values.)
+        "min_margin_rad": float(margins(Q).min()) if len(Q) else None,
+        "min_sigma": float(kinematics.min_singular_value(Q).min()) if len(Q) else None,
         "layers": sum(r.stats["layers"] for r in resolved.values()),
         "repairs": sum(r.repairs for r in resolved.values()),
         "reach_middles": dict(checks.middle_kinds),
@@ -1380,6 +1388,14 @@ class _Checks:
             hit = worst < self.params.collision_margin_m
             return hit, (f"{which[int(np.argmax(hit))]}" if hit.any() else "")
 
+        floor = min(
+            self.params.middle_sigma_floor,
+            float(kinematics.min_singular_value(np.stack([q_a, q_b])).min()),
+        )
+
+        def singular(q) -> bool:  # (the simulation tracks the TCP: module docstring)
+            return bool(kinematics.min_singular_value(np.asarray(q, float)).min() < floor)
+
         ends = shape.middle_ends(alt)
         flips = tuple(bool(flipped(q_e, inv @ X_e)) for q_e, X_e in zip((q_a, q_b), ends,
                                                                          strict=True))  # fmt: skip
@@ -1391,6 +1407,8 @@ class _Checks:
                                  collides=collides)  # fmt: skip
             except NoJointPath:
                 continue
+            if singular(q):
+                continue
             self.middle_kinds["imitation"] = self.middle_kinds.get("imitation", 0) + 1
             return middle.X[idx], q, middle.t[idx]
         # The joints straight, else a joint-space RRT-Connect around the obstacles (the
@@ -1401,12 +1419,12 @@ class _Checks:
         q = q_a + s[:, None] * (q_b - q_a)
         hit, _ = collides(None, None, None, q)
         kind = "joint"
-        if hit.any():
+        if hit.any() or singular(q):
             q = self._rrt_middle(arm, k, q_a, q_b, step)
             if q is None:
                 return None
             hit, why = collides(None, None, None, q)
-            if hit.any():
+            if hit.any() or singular(q):
                 return None
             kind = "rrt"
         self.middle_kinds[kind] = self.middle_kinds.get(kind, 0) + 1

@@ -23,14 +23,14 @@ Pipeline (:func:`plan_task`):
    a motion takes ``max(min_motion_s, distance / speed)``; fingers ``gripper_s``.
 6. The motion check (``PlannerParams.motion_check``), one of:
 
-   - ``"rollout"`` (the default; :mod:`bimanual.planners.motion`): each transition is
+   - ``"rollout"`` (:mod:`bimanual.planners.motion`): each transition is
      played with the simulation's own paths and QP controller as it is built; a motion
      that does not arrive excludes the move and the search goes on; the plan keeps the
      joints the arms arrive with. After ``motion_check_budget`` rejections, or when they
      leave no path, planning goes on without it (the plan's stats say so), and the
      finished plan's carries are put on the arms' IK branches instead
      (:func:`bimanual.planners.motion.keep_branches`).
-   - ``"paths"``: plans executable by construction. Each transition's motions are
+   - ``"paths"`` (the default): plans executable by construction. Each transition's motions are
      checked as it is built by :func:`bimanual.motion.plan_motions.motions_alone`
      (every arm's *stretch*, approach, carries and retreat between two free-space moves,
      resolved as one continuous joint path with free ends and the node checks of
@@ -44,8 +44,9 @@ Pipeline (:func:`plan_task`):
      the search runs again. The plan's carries and reaches carry their joint paths
      (``Segment.path``), which the simulation follows. After ``motion_check_budget``
      rejections planning fails (NoPlanError with the last reason): there is no
-     fallback to unchecked plans. Today this plans few of the generated tasks
-     (README, "Executable plans"), hence not the default yet.
+     fallback to unchecked plans. It plans 7 of the 12 generated tasks measured
+     (README, "Executable plans"), and its plans execute where the rollout-checked
+     ones did not (0 of 10 succeeded in RESULTS.md), hence the default.
    - ``"none"``: configurations only.
 
 The search
@@ -200,13 +201,13 @@ class PlannerParams:
             transition's motions are checked alone as it is built
             (:func:`~bimanual.motion.plan_motions.motions_alone`, cached, milliseconds)
             and the finished plan's chains once; a move they reject is excluded and the
-            search runs again. No plan without joint paths is returned.
-            ``"rollout"`` (the default, until ``"paths"`` plans most tasks: README):
+            search runs again. No plan without joint paths is returned. The default.
+            ``"rollout"``:
             each transition's motions played forward as the simulation makes them
             (:func:`bimanual.planners.motion.rollout`); the plan's joint positions are
             the ones the arms arrive with (seconds per transition). ``"none"``:
             configurations only (the simulation makes the motions). ``True`` and
-            ``False`` read as ``"rollout"`` and ``"none"``.
+            ``False`` read as ``"paths"`` and ``"none"``.
         motion: the rollout check's parameters.
         joint_paths: the joint paths' parameters (:class:`MotionParams`).
         intermediate_attempts: intermediates tried per regrasp when the motion check
@@ -235,7 +236,7 @@ class PlannerParams:
     reach_speed_m_s: float = 0.15
     min_motion_s: float = 1.5
     gripper_s: float = 0.5
-    motion_check: str = "rollout"
+    motion_check: str = "paths"
     motion: MotionCheckParams = field(default_factory=MotionCheckParams)
     joint_paths: MotionParams = field(default_factory=MotionParams)
     intermediate_attempts: int = 4
@@ -245,7 +246,7 @@ class PlannerParams:
     def __post_init__(self):
         check = self.motion_check
         if check is True or check is False or check is None:
-            object.__setattr__(self, "motion_check", "rollout" if check else "none")
+            object.__setattr__(self, "motion_check", "paths" if check else "none")
         elif check not in MOTION_CHECKS:
             raise PlannerError(
                 f"PlannerParams: motion_check must be one of {', '.join(MOTION_CHECKS)}, "
