@@ -275,6 +275,7 @@ def test_simulate_command_plans_when_no_plan_is_given(short_files):
 def _plan_data(plan: Plan) -> dict:
     """A plan's JSON without its timings and the scenario it names (the command records
     the scenario file it was given)."""
+
     def timeless(x):
         if isinstance(x, dict):
             return {k: timeless(v) for k, v in x.items() if not k.endswith("_s")}
