@@ -120,7 +120,9 @@ class MotionParams:
             taken: the simulation tracks the TCP path, and through a near-singular wrist
             it falls behind (measured: drilling seed 4's first reach turned the wrist
             through sigma_min 0.014, and the QP held the hand up to 62 mm off its path
-            for 1.1 s; with the floor the chain chose other ends).
+            for 1.1 s; with the floor the chain chose other ends). The last of the
+            ``reach_rounds`` takes such a middle all the same: with the floor as a hard
+            rule, combined seed 0 (the demo) had no plan.
     """
 
     redundancy: RedundancyParams = field(default_factory=RedundancyParams)
@@ -1329,12 +1331,13 @@ class _Checks:
         most ``reach_rounds`` times)."""
         ch = self.chains[arm]
         ks = sorted({inf.segment for inf in ch.info if inf.part in ("approach", "park")})
-        for _ in range(self.params.reach_rounds + 1):
+        for round_ in range(self.params.reach_rounds + 1):
             failed = None
             for k in ks:
                 if k in self.middles:
                     continue
-                m = self._middle(arm, k)
+                # The last round takes a near-singular middle too (MotionParams).
+                m = self._middle(arm, k, strict=round_ < self.params.reach_rounds)
                 if m is None:
                     failed = k
                     break
@@ -1354,7 +1357,7 @@ class _Checks:
         raise MotionFailure([(k, arm, f"the {arm} arm: segment {k} (reach): no free-space "
                                       "path joins its retreat and its approach")])  # fmt: skip
 
-    def _middle(self, arm: str, k: int):
+    def _middle(self, arm: str, k: int, strict: bool = True):
         """(TCP poses (m, 4, 4) world, joints (m, 7), times (m,) from 0 [s, nominal]) of
         reach k's middle between the chain's joints, or None."""
         from .redundancy import resolve_path
@@ -1392,6 +1395,7 @@ class _Checks:
             self.params.middle_sigma_floor,
             float(kinematics.min_singular_value(np.stack([q_a, q_b])).min()),
         )
+        floor = floor if strict else 0.0
 
         def singular(q) -> bool:  # (the simulation tracks the TCP: module docstring)
             return bool(kinematics.min_singular_value(np.asarray(q, float)).min() < floor)

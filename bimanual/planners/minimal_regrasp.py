@@ -126,7 +126,9 @@ class BaselineParams:
         candidates: candidate generation; the baselines rank grasps at random.
         intersections: margins and the pose distribution of the random intermediates
             (:class:`bimanual.core.intersections.IntersectionParams`; None: its defaults
-            with ``board_clearance=0`` and ``seed_tilt=SEED_TILT_RAD``).
+            with ``board_clearance=0``, ``seed_tilt=SEED_TILT_RAD`` and no pre-grasp or IK
+            floor checks, which our planner's joint paths need and the baselines'
+            motions, planned afterwards by RRT, do not).
         intermediate_samples: random poses drawn per round [-].
         intermediate_rounds: rounds drawn while no pose is feasible [-].
         intermediate_tries: feasible poses tried when the motions to one fail [-].
@@ -159,7 +161,9 @@ class BaselineParams:
         gripper_s: time to open or close the fingers [s].
     """
 
-    candidates: CandidateParams = field(default_factory=lambda: CandidateParams(ranking="random"))
+    candidates: CandidateParams = field(
+        default_factory=lambda: CandidateParams(ranking="random", limit_floor_rad=0.0)
+    )
     intersections: object | None = None
     intermediate_samples: int = 2048
     intermediate_rounds: int = 4
@@ -569,10 +573,12 @@ class _Transitions:
         self.motions = motions
         self.params = pb.params
         # The random holds keep the baseline's own clearance rule: the board as far from
-        # the static boxes as every other body (our planner's board_clearance is its own).
+        # the static boxes as every other body (our planner's board_clearance is its own),
+        # and none of the checks our planner's joint paths need (pre-grasp, IK floors).
         self.iparams = pb.params.intersections or IntersectionParams(
-            board_clearance=0.0, seed_tilt=SEED_TILT_RAD
-        )
+            board_clearance=0.0, seed_tilt=SEED_TILT_RAD, pregrasp_m=0.0,
+            limit_floor_rad=0.0, sigma_floor=0.0,
+        )  # fmt: skip
         self.cache: dict[str, list] = {}
         self.no_hold: set[str] = set()  # searches where the holder alone never held
         self.stats = {"intermediate_searches": 0, "intermediate_poses_drawn": 0}
