@@ -16,8 +16,8 @@ $(STAMP): pyproject.toml | $(PY)
 	touch $(STAMP)
 
 # The main job: the combined task (3 cuts + 2 drills, seed 0), planned and simulated.
-# simulate exits 1 when the run fails its checks (the demo's does, README "Status"); its
-# files are written all the same, so the demo ends there with a note, not a make error.
+# simulate exits 1 when the run fails its checks; its files are written all the same, so
+# the demo then ends with a note, not a make error (README "Status").
 demo: $(STAMP)
 	$(VENV)/bin/bimanual task generate --kind combined --seed 0 -o out/demo_task.yaml
 	$(VENV)/bin/bimanual simulate out/demo_task.yaml --seed 0 -o out/demo_metrics.json \

@@ -44,8 +44,8 @@ Pipeline (:func:`plan_task`):
      the search runs again. The plan's carries and reaches carry their joint paths
      (``Segment.path``), which the simulation follows. After ``motion_check_budget``
      rejections planning fails (NoPlanError with the last reason): there is no
-     fallback to unchecked plans. It plans 5 of the 7 generated tasks measured, and 2
-     of those plans succeed in simulation (README, "Executable plans"), where none of
+     fallback to unchecked plans. All four generated tasks planned and simulated on
+     this code succeed, the demo's included (README, "Executable plans"), where none of
      the 10 rollout-checked runs of RESULTS.md did: hence the default.
    - ``"none"``: configurations only.
 
