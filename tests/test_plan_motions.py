@@ -196,3 +196,65 @@ def _far() -> np.ndarray:
     T = np.eye(4)
     T[0, 3] = -3.0
     return T
+
+
+def test_a_reach_middle_keeps_its_smallest_singular_value_above_the_floor():
+    """A reach's free-space middle does not pass through sigma_min below
+    ``MotionParams.middle_sigma_floor`` where another middle keeps above it (the
+    simulation tracks the TCP, and near a singularity it leaves the path). The right hand
+    reaches from 10 cm behind the grasp (-x, 0, b) over to (+y, 0, a): without a floor its
+    joint path dips to sigma_min 0.083 (measured), with 0.09 it stays above."""
+    import dataclasses
+
+    from test_joint_paths import reach_plan
+
+    from bimanual.core.grasps import edge_grasp
+    from bimanual.core.plan import ArmGrasp
+    from bimanual.core.tasks import BoardSpec
+
+    scenario = load_scenario()
+    plan = reach_plan(scenario, approach_m=0.08)
+    # A light board: one hand holds it at its edge (the test is about the free hand).
+    task = type(plan.task)(BoardSpec(mass_kg=0.3), None, plan.task.operations)
+    workcell, _ = make_workcell(task, scenario)
+    by_id = {op.id: op for op in task.operations}
+    base = {a: np.linalg.inv(plan.X_WBase[a]) for a in ARMS}
+    X_WG = plan.X_WBase["right"] @ kinematics.forward_kinematics(plan.initial.q["right"])
+    X_WG[:3, 3] -= 0.10 * X_WG[:3, 2]
+    q_r, ok = kinematics.best_ik(base["right"] @ X_WG)
+    assert ok
+    initial = dataclasses.replace(plan.initial, q={**plan.initial.q, "right": q_r})
+    g = edge_grasp(task.board.size_m, "+y", 0.0, "a")
+    q_g, ok = kinematics.best_ik(base["right"] @ plan.initial.X_WB @ g.X_BG)
+    assert ok
+    segments = []
+    for seg in plan.segments:
+        grasp = dict(seg.grasp)
+        if grasp["right"] is not None:
+            grasp["right"] = ArmGrasp(g.id, g.X_BG)
+        segments.append(dataclasses.replace(seg, path=None, grasp=grasp,
+                                            q={**seg.q, "right": q_g}))  # fmt: skip
+
+    def reach_sigma(floor: float) -> float:
+        motions = plan_motions(
+            initial, segments, workcell.collision, task.board.mass_kg,
+            lambda c, op: certify(c, workcell, None if op is None else by_id[op]),
+            MotionParams(middle_sigma_floor=floor),
+            operation_wrenches={op.id: op.wrench_B() for op in task.operations},
+            gripper=workcell.gripper, tau_max=workcell.tau_max,
+        )  # fmt: skip
+        reach = motions.segments[0]
+        assert reach.kind == "reach" and reach.path is not None
+        return float(kinematics.min_singular_value(np.asarray(reach.path["q_right"])).min())
+
+    assert reach_sigma(0.0) < 0.09  # the case is one the floor changes
+    assert reach_sigma(0.09) >= 0.09
+
+
+def test_the_floors_refuse_negative_values():
+    from bimanual.core.candidates import CandidateParams
+
+    with pytest.raises(ValueError, match="MotionParams.middle_sigma_floor"):
+        MotionParams(middle_sigma_floor=-0.01)
+    with pytest.raises(ValueError, match="CandidateParams.limit_floor_rad"):
+        CandidateParams(limit_floor_rad=float("nan"))

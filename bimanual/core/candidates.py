@@ -129,6 +129,10 @@ class CandidateParams:
             raise ValueError(f"ranking must be 'map' or 'random', got {self.ranking!r}")
         if self.grasps_per_arm < 1 or self.num_q7 < 1:
             raise ValueError("grasps_per_arm and num_q7 must be positive")
+        if not (np.isfinite(self.limit_floor_rad) and self.limit_floor_rad >= 0.0):
+            raise ValueError(
+                f"CandidateParams.limit_floor_rad must be >= 0, got {self.limit_floor_rad}"
+            )
         for name in ("board_x_m", "board_y_m", "board_z_m", "board_yaw_deg"):
             if len(getattr(self, name)) == 0:
                 raise ValueError(f"{name} must not be empty")

@@ -149,6 +149,10 @@ class MotionParams:
                 raise ValueError(f"MotionParams.{name} must be positive")
         if self.min_samples < 2 or self.reach_rounds < 0:
             raise ValueError("MotionParams.min_samples must be >= 2, reach_rounds >= 0")
+        if not (np.isfinite(self.middle_sigma_floor) and self.middle_sigma_floor >= 0.0):
+            raise ValueError(
+                f"MotionParams.middle_sigma_floor must be >= 0, got {self.middle_sigma_floor}"
+            )
 
 
 class MotionFailure(Exception):
