@@ -150,7 +150,7 @@ def test_combined_task_regrasps_of_the_baselines():
 
 
 @pytest.mark.slow
-def test_ablation_is_ours_with_random_grasps_and_no_manipulability():
+def test_ablation_is_ours_with_random_grasps_first_feasible_paths_and_no_manipulability():
     task = generate_task("combined", 0)
     params = PlannerParams(
         candidates=CandidateParams(grasps_per_arm=6, num_q7=8), motion_check=False
@@ -160,6 +160,7 @@ def test_ablation_is_ours_with_random_grasps_and_no_manipulability():
     assert plan.planner["name"] == "ablation"
     assert plan.planner["params"]["candidates"]["ranking"] == "random"
     assert plan.planner["params"]["motion"] == {"manipulability": False}
+    assert plan.planner["params"]["joint_paths"]["redundancy"]["objective"] == "feasible"
 
 
 def test_baselines_draw_grasps_at_random():

@@ -266,6 +266,29 @@ def test_simulate_exit_codes(hold_files, monkeypatch, capsys):
     assert not bad.exists()
 
 
+@pytest.mark.slow
+def test_plan_verify_simulates_the_plan_and_exits_by_its_verdict(hold_files, monkeypatch, capsys):
+    """``plan --check PLAN --verify``: 0 and the verdict's figures for a plan that succeeds
+    in simulation, 1 and the reason for one that fails; nothing is written."""
+    from bimanual.core import metrics
+
+    _, plan_path, tmp = hold_files
+    before = sorted(tmp.iterdir())
+    assert main(["plan", "--check", str(plan_path), "--verify", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "verify: the plan succeeds in simulation" in out
+    assert "grasp load" in out and "board deviation" in out
+    compute = metrics.compute_metrics
+
+    def failing(log):
+        return {**compute(log), "success": False, "reason": "test"}
+
+    monkeypatch.setattr(metrics, "compute_metrics", failing)
+    assert main(["plan", "--check", str(plan_path), "--verify", "--no-progress"]) == 1
+    assert "verify: FAILED: test" in capsys.readouterr().out
+    assert sorted(tmp.iterdir()) == before
+
+
 def test_help_documents_the_exit_codes_of_simulate(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])

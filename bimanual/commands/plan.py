@@ -1,10 +1,18 @@
 """``bimanual plan``: plan a task, or check a plan file.
 
-bimanual plan TASK.yaml [--planner ours] [--online] [--seed N] -o plan.json
-bimanual plan --check plan.json
+bimanual plan TASK.yaml [--planner ours] [--online] [--seed N] -o plan.json [--verify]
+bimanual plan --check plan.json [--verify]
 
-Exit codes: 0 planned (or, with ``--check``, the plan passes its check); 1 (``--check``)
-the plan was read and has problems, listed on stdout; 2 bad input (an unreadable or
+``--verify`` simulates the plan once it is written (or has passed its check): the same
+Drake simulation and verdict as ``bimanual simulate --plan`` (no files beyond the plan),
+one line per figure that decides the verdict. It is the rollout motion check taken out
+of the planning loop: the planner's joint paths make the plan executable by
+construction, and this is the test of that claim for one plan.
+
+Exit codes: 0 planned (or, with ``--check``, the plan passes its check; with
+``--verify``, and its simulation succeeds); 1 ``--check``: the plan was read and has
+problems, listed on stdout; ``--verify``: the plan (written) fails in simulation, the
+reason printed; 2 bad input (an unreadable or
 malformed task or plan file, an input over a limit, an output that cannot be written, no
 plan for the task), with nothing written.
 """
@@ -22,8 +30,10 @@ from . import (
 )
 
 EXIT_CODES = """exit codes:
-  0  planned; with --check: the plan passes every check
-  1  --check only: the plan was read and has problems (listed on stdout)
+  0  planned; with --check: the plan passes every check; with --verify: and its
+     simulation succeeds
+  1  --check: the plan was read and has problems (listed on stdout); --verify: the plan
+     (written) fails in simulation (the reason printed)
   2  bad input: an unreadable, malformed or too large task or plan file, an output that
      cannot be written, or no plan exists for the task; nothing is written
 """
@@ -46,6 +56,11 @@ def add_parser(subparsers) -> None:
     add_planner_args(p)
     p.add_argument("--online", action="store_true", help="operations revealed one at a time")
     p.add_argument("--check", type=Path, metavar="PLAN", help="check a plan file and exit")
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="then simulate the plan (as bimanual simulate --plan) and report its verdict",
+    )
     add_progress_arg(p)
     add_scenario_args(p)
     p.set_defaults(func=run, stages=True)
@@ -111,7 +126,7 @@ def run(args) -> int:
         report = validate_plan(plan, load_scenario_from_args(args))
         if report.ok:
             print(f"{args.check}: ok ({len(plan.segments)} segments checked)")
-            return EXIT_OK
+            return verify(plan, args) if args.verify else EXIT_OK
         print(f"{args.check}: {len(report.problems)} problem(s)")
         for problem in report.problems:
             print(f"  - {problem}")
@@ -135,4 +150,39 @@ def run(args) -> int:
     plan.save(args.output)
     print(summary(plan))
     print(f"wrote {args.output}")
-    return 0
+    return verify(plan, args, scenario) if args.verify else EXIT_OK
+
+
+VERDICT_FIGURES = (
+    ("max_board_deviation_m", "board deviation", 1e3, "mm"),
+    ("max_grasp_load_utilisation", "grasp load", 1.0, "of the wrench box"),
+    ("max_torque_utilisation", "joint torque", 1.0, "of the limits"),
+    ("max_carry_tracking_error_m", "carry tracking", 1e3, "mm"),
+    ("max_reach_off_path_s", "reach off its path", 1.0, "s"),
+    ("min_joint_limit_distance_rad", "joint-limit gap", 1.0, "rad"),
+    ("qp_failed_ticks", "failed QP ticks", 1, ""),
+)
+
+
+def verify(plan, args, scenario=None) -> int:
+    """``--verify``: simulates ``plan`` (:func:`bimanual.simulate.SimulatePlan`) and prints
+    its verdict; EXIT_OK if it succeeds, else EXIT_PROBLEMS."""
+    from ..simulate import SimulatePlan
+
+    scenario = load_scenario_from_args(args) if scenario is None else scenario
+    result = SimulatePlan(plan, scenario, progress=not args.no_progress,
+                          warn=lambda w: print(f"warning: {w}", flush=True))  # fmt: skip
+    m = result.metrics
+    print(f"verify: {result.sim_time_s:.2f} s simulated in {result.wall_time_s:.1f} s "
+          f"({result.realtime_rate:.2f}x real time)")  # fmt: skip
+    for key, label, scale, unit in VERDICT_FIGURES:
+        v = m.get(key)
+        if v is not None:
+            print(f"  {label:<20} {scale * v:.4g} {unit}".rstrip())
+    contacts = sum(int(v) for k, v in m.items() if k.startswith("contacts."))
+    print(f"  {'contacts':<20} {contacts}")
+    if m["success"]:
+        print("verify: the plan succeeds in simulation")
+        return EXIT_OK
+    print(f"verify: FAILED: {m['reason']}")
+    return EXIT_PROBLEMS

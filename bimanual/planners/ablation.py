@@ -1,14 +1,18 @@
-"""The ablation of our planner (paper Sec. IV-B): ours without the motion performance map
-and without the QP controller's manipulability term.
+"""The ablation of our planner (paper Sec. IV-B): ours without the motion performance map,
+without the dexterity objective of the joint paths and without the QP controller's
+manipulability term.
 
 The plan is our planner's (:mod:`bimanual.planners.ours`) with the candidates' grasps
 drawn at random instead of ranked by the performance map
-(``CandidateParams(ranking="random")``, seeded by the run's seed); everything else, the
+(``CandidateParams(ranking="random")``, seeded by the run's seed), and its joint paths are
+the first feasible ones instead of those of the best margin
+(``RedundancyParams(objective="feasible")``: the least joint motion inside the hard
+limits, no floor and no sigma_min objective); everything else, the
 stability check, the fewest-regrasp search, the stable intersections and the Multi-Grasp
 Transition Check, is unchanged. The plan records ``planner["params"]["motion"] =
 {"manipulability": False}``, which tells the simulation to leave the manipulability
-term out of its QP controller (motions stay the simulation's: no joint paths), and its
-motion check plays the motions with that controller
+term out of its QP controller (the plan's joint paths stay its posture reference, as for
+ours); with ``--motion-check rollout`` that check plays the motions with that controller
 (``MotionCheckParams(manipulability=False)``).
 """
 
@@ -51,6 +55,10 @@ def plan_task(
         params,
         candidates=replace(params.candidates, ranking="random"),
         motion=replace(params.motion, manipulability=False),
+        joint_paths=replace(
+            params.joint_paths,
+            redundancy=replace(params.joint_paths.redundancy, objective="feasible"),
+        ),
     )
     plan = plan_ours(task, scenario, seed=seed, online=online, params=params)
     plan.planner["name"] = NAME
