@@ -148,7 +148,7 @@ def test_timeline_windows_and_weld_events(plan):
     assert release.end_s == pytest.approx(o.load_transfer_s + 0.5)
     assert reach.duration_s == pytest.approx(2.0 + o.settle_s)
     assert reach.motion_s == pytest.approx(2.0) and reach.arm == "right"
-    assert grasp.duration_s == pytest.approx(0.5) and grasp.arm == "right"
+    assert grasp.duration_s == pytest.approx(o.grasp_s) and grasp.arm == "right"
     assert operate.duration_s == pytest.approx(1.0 + 0.8)
     assert carry.start_s == pytest.approx(operate.end_s)
     assert tl.end_s == pytest.approx(carry.end_s)

@@ -21,8 +21,8 @@ run back to back from t = 0 in plan order; segment k lasts
 - ``release``: ``load_transfer_s`` during which the weld still holds and the hold
   wrenches move the board's weight onto the arm that keeps it, then the weld switches
   off and the fingers open for ``max(duration_s, gripper_s)``;
-- ``grasp``: the fingers close for ``max(duration_s, gripper_s)``; the weld switches on at
-  the segment's end.
+- ``grasp``: the fingers close for ``max(duration_s, grasp_s)``, the hand resting at its
+  grasp meanwhile; the weld switches on at the segment's end.
 
 So the welds change only at segment boundaries and at the end of a release's load
 transfer: :attr:`PlanTimeline.weld_events`, which the simulation loop applies between
@@ -139,7 +139,15 @@ class TimelineOptions:
             more gets this (and a warning, :meth:`bimanual.systems.promp_source.
             ProMPTrajectorySource.warnings`).
         settle_s: rest at the end of a carry or reach [s].
-        gripper_s: shortest finger closing or opening [s].
+        gripper_s: shortest finger opening of a release [s].
+        grasp_s: shortest grasp: the fingers close and the hand settles onto its grasp
+            pose before the weld switches on [s]. The QP draws the hand in with its
+            attraction (``QPParams.k_att``, 2/s), so 0.5 s after the approach the hand
+            was still 0.3-0.4 mm short, and the weld's snap loaded the gripper that
+            held the board alone up to 0.19 of its wrench box more for about 0.1 s
+            (combined 3: 1.096; drilling 3: 1.073). With 1.5 s the welds switch on
+            0.11-0.22 mm from the grasp and both runs succeed (0.939, 0.954; 1.0 s:
+            drilling 3 at 0.986); README, "Executable plans".
         load_transfer_s: load transfer before a release, and longest blend of the hold
             wrenches at a segment's start [s].
         force_ramp_s: ramp-in and ramp-out of each operation's force [s].
@@ -152,15 +160,18 @@ class TimelineOptions:
     max_motion_s: float = 30.0
     settle_s: float = 0.3
     gripper_s: float = 0.5
+    grasp_s: float = 1.5
     load_transfer_s: float = 0.3
     force_ramp_s: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("min_motion_s", "settle_s", "gripper_s", "load_transfer_s", "force_ramp_s"):
+        for name in ("min_motion_s", "settle_s", "gripper_s", "grasp_s", "load_transfer_s",
+                     "force_ramp_s"):  # fmt: skip
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"TimelineOptions.{name} must be >= 0, got {value}")
-        positive = ("min_motion_s", "gripper_s", "max_tcp_speed_m_s", "max_tcp_rate_rad_s")
+        positive = ("min_motion_s", "gripper_s", "grasp_s", "max_tcp_speed_m_s",
+                    "max_tcp_rate_rad_s")  # fmt: skip
         for name in (*positive, "max_joint_speed_scale", "max_motion_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"TimelineOptions.{name} must be positive")
@@ -324,7 +335,7 @@ class PlanTimeline:
                 gripper_events.append((t, arm, False))
             elif seg.kind == "grasp":
                 gripper_events.append((t, arm, True))
-                t += max(float(seg.duration_s), options.gripper_s)
+                t += max(float(seg.duration_s), options.grasp_s)
                 events.append((t, arm, seg.grasp[arm].id, True))
             if seg.kind != "operate" and seg.operations:
                 raise PlanError(f"segment {k} ({seg.kind}) lists operations")
