@@ -452,11 +452,11 @@ def MakeSimulationDiagram(
         connect(state, logger.GetInputPort(f"{arm}.state"))
         for name in ("pose_desired", "twist_desired", "tube"):
             connect(source.GetOutputPort(f"{arm}.{name}"), controller.GetInputPort(f"{arm}.{name}"))
-        if controller.HasInputPort(f"{arm}.posture_desired"):  # optional for a custom one
-            connect(
-                source.GetOutputPort(f"{arm}.posture_desired"),
-                controller.GetInputPort(f"{arm}.posture_desired"),
-            )
+        for name in ("posture_desired", "posture_velocity_desired"):
+            if controller.HasInputPort(f"{arm}.{name}"):  # optional for a custom one
+                connect(
+                    source.GetOutputPort(f"{arm}.{name}"), controller.GetInputPort(f"{arm}.{name}")
+                )
         connect(
             source.GetOutputPort(f"{arm}.pose_desired"), logger.GetInputPort(f"{arm}.pose_desired")
         )

@@ -236,8 +236,8 @@ def test_source_follows_the_forward_kinematics_of_a_reach_path(scenario):
 
 def test_joint_path_samples_twist_matches_a_finite_difference():
     """joint_path_samples alone, on a sparse three-sample path: the stored poses are FK
-    of the interpolated joints, the twists J(q) qdot of the path's finite-difference
-    velocity."""
+    of the interpolated joints, the twists J(q) qdot of joint_path_velocity (the
+    intervals' slopes at their midpoints, interpolated)."""
     X_WBase = np.eye(4)
     X_WBase[:3, 3] = [0.1, -0.2, 0.3]
     X_WBase[:3, :3] = Rotation.from_euler("z", 0.7).as_matrix()
@@ -249,15 +249,18 @@ def test_joint_path_samples_twist_matches_a_finite_difference():
     assert len(path.t) == 1 + 15 + 10  # every 20 ms
     Q = np.column_stack([np.interp(path.t, t, q[:, j]) for j in range(7)])
     np.testing.assert_allclose(path.X, X_WBase @ kinematics.forward_kinematics(Q), atol=1e-12)
-    # At the middle sample, qdot is the second-order difference on the uneven grid.
-    qdot = (q[2] - q[1]) * 0.3 / (0.2 * 0.5) + (q[1] - q[0]) * 0.2 / (0.3 * 0.5)
+    # qdot: each interval's slope at its midpoint (0.15, 0.4), linearly interpolated in
+    # between, held outside.
+    slopes = np.diff(q, axis=0) / np.diff(t)[:, None]
     h = 1e-6
-    X_p = X_WBase @ kinematics.forward_kinematics(q[1] + h * qdot)
-    X_m = X_WBase @ kinematics.forward_kinematics(q[1] - h * qdot)
-    w = Rotation.from_matrix(X_p[:3, :3] @ X_m[:3, :3].T).as_rotvec() / (2 * h)
-    v = (X_p[:3, 3] - X_m[:3, 3]) / (2 * h)
-    k = int(np.flatnonzero(np.isclose(path.t, 0.3))[0])
-    np.testing.assert_allclose(path.V[k], np.r_[w, v], atol=1e-6)
+    at_knot = slopes[0] + (0.3 - 0.15) / (0.4 - 0.15) * (slopes[1] - slopes[0])
+    for when, qdot in ((0.1, slopes[0]), (0.3, at_knot), (0.42, slopes[1])):
+        k = int(np.flatnonzero(np.isclose(path.t, when))[0])
+        X_p = X_WBase @ kinematics.forward_kinematics(Q[k] + h * qdot)
+        X_m = X_WBase @ kinematics.forward_kinematics(Q[k] - h * qdot)
+        w = Rotation.from_matrix(X_p[:3, :3] @ X_m[:3, :3].T).as_rotvec() / (2 * h)
+        v = (X_p[:3, 3] - X_m[:3, 3]) / (2 * h)
+        np.testing.assert_allclose(path.V[k], np.r_[w, v], rtol=1e-4, atol=1e-6)
 
 
 def test_a_carry_with_joint_paths_keeps_the_plans_timing(scenario):
@@ -405,3 +408,25 @@ def _controller(model, options):
     from bimanual.systems.qp_controller import QPController
 
     return QPController(model, options.qp_params, period_s=options.control_period_s)
+
+
+def test_joint_path_velocity_is_continuous_and_never_overshoots_the_slopes():
+    """joint_path_velocity on an uneven grid (a long first interval, then short ones):
+    a straight path gets its one slope everywhere; otherwise, at every sample the value
+    lies between the two neighbouring intervals' slopes, and it changes continuously."""
+    from bimanual.motion.paths import joint_path_velocity
+
+    rng = np.random.default_rng(3)
+    t = np.r_[0.0, 1.2, np.cumsum(rng.uniform(0.05, 0.3, size=12)) + 1.2]
+    line = np.outer(t, np.linspace(-0.3, 0.5, 7))
+    np.testing.assert_allclose(
+        joint_path_velocity(t, line, t), np.tile(line[1] / t[1], (len(t), 1))
+    )
+    q = np.cumsum(rng.normal(scale=0.1, size=(len(t), 7)), axis=0)
+    slopes = np.diff(q, axis=0) / np.diff(t)[:, None]
+    v = joint_path_velocity(t, q, t[1:-1])
+    lo, hi = np.minimum(slopes[:-1], slopes[1:]), np.maximum(slopes[:-1], slopes[1:])
+    assert np.all(v >= lo - 1e-12) and np.all(v <= hi + 1e-12)
+    fine = np.linspace(t[0], t[-1], 20001)
+    jumps = np.abs(np.diff(joint_path_velocity(t, q, fine), axis=0)).max()
+    assert jumps < 0.01 * np.abs(slopes).max()

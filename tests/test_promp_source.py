@@ -81,8 +81,40 @@ def test_ports(source):
         f"{a}.{n}": s
         for a in ARMS
         for n, s in (("pose_desired", 7), ("twist_desired", 6), ("tube", 2),
-                     ("posture_desired", 7))
+                     ("posture_desired", 7), ("posture_velocity_desired", 7))
     }  # fmt: skip
+
+
+def test_posture_velocity_is_the_rate_of_the_posture_reference(plan, source):
+    """posture_velocity_desired: a free arm's reference's own rate (a central difference
+    over +-20 ms) while it moves; zero where it stands still and for an arm that holds
+    the board; the port gives PostureVelocity."""
+    tl = source.timeline()
+    free_moving = 0
+    for timing in tl.segments:
+        for arm in ARMS:
+            free = plan.segments[timing.index].grasp[arm] is None
+            if timing.kind in ("carry", "reach") and timing.motion_s > 0 and free:
+                free_moving += 1
+                t = timing.start_s + 0.4 * timing.motion_s
+                h = 1e-6
+                rate = (source.Posture(t + h, timing.index, arm)
+                        - source.Posture(t - h, timing.index, arm)) / (2 * h)  # fmt: skip
+                v = source.PostureVelocity(t, timing.index, arm)
+                np.testing.assert_allclose(v, rate, atol=2e-3 * max(1.0, np.abs(rate).max()))
+            else:
+                for t in np.linspace(timing.start_s, timing.end_s, 5):
+                    assert not np.any(source.PostureVelocity(t, timing.index, arm))
+    assert free_moving >= 1
+    context = source.CreateDefaultContext()
+    timing = next(t for t in tl.segments if t.kind == "reach")
+    context.SetTime(timing.start_s + 0.3 * timing.motion_s)
+    source.get_input_port(0).FixValue(context, [timing.index])
+    for arm in ARMS:
+        np.testing.assert_allclose(
+            source.GetOutputPort(f"{arm}.posture_velocity_desired").Eval(context),
+            source.PostureVelocity(context.get_time(), timing.index, arm),
+        )
 
 
 def test_posture_goes_straight_between_the_plan_configurations(plan, source):

@@ -444,6 +444,47 @@ def test_posture_term_moves_the_arm_along_its_self_motion_to_the_reference():
         free_qp().solve(*args, q_posture={"left": np.zeros(3)})
 
 
+def test_posture_velocity_lets_the_arm_keep_up_with_a_moving_reference():
+    """The TCP held still and a posture reference that moves along the arm's self-motion
+    (q7 down at 0.012 rad/s, the branch nearest the last: there joints 1 and 3 turn about
+    25 times as fast): with the reference's velocity (``qdot_posture``) the joints stay
+    on it; without, they lag by about its speed over the posture gain."""
+    qL, qR = hold_configuration()
+    X = {a: tcp_pose(a, q) for a, q in zip(ARMS, (qL, qR), strict=True)}
+    X_BaseG = np.linalg.inv(MODEL.X_WBase["left"]) @ X["left"]
+    dt, speed, n = QPParams().dt, 0.012, 150
+    refs, prev = [], qL
+    for i in range(n + 1):
+        sols = np.asarray(K.inverse_kinematics(X_BaseG, qL[6] - speed * dt * i, qL[0]))
+        sols = sols.reshape(-1, 7)[np.isfinite(sols.reshape(-1, 7)).all(axis=1)]
+        prev = sols[np.argmin(np.abs(sols - prev).max(axis=1))]
+        refs.append(prev)
+    refs = np.array(refs)
+    assert np.abs(refs[0] - qL).max() < 1e-6
+    assert np.abs(np.diff(refs, axis=0)).max() < 0.01  # one continuous branch
+    assert np.abs(refs[-1] - refs[0]).max() > 0.3
+    rates = np.gradient(refs, dt, axis=0)
+    tube = {a: (0.02, 0.005) for a in ARMS}
+    V = {a: np.zeros(6) for a in ARMS}
+    lag = {}
+    for feed_forward in (False, True):
+        qp = free_qp(k_manip=0.0)
+        q, qdot = np.array([qL, qR]), np.zeros(14)
+        for i in range(n):
+            v = {"left": rates[i]} if feed_forward else None
+            r = qp.solve(q[0], q[1], qdot, X, V, tube, (), None, q_posture={"left": refs[i]},
+                         qdot_posture=v)  # fmt: skip
+            assert r.ok, r.reason
+            qdot = r.qdot
+            q = q + qdot.reshape(2, 7) * dt
+        lag[feed_forward] = np.abs(q[0] - refs[n]).max()
+    assert lag[True] < 0.05  # measured 0.023 (0.236 without)
+    assert lag[False] > 0.1  # toward (its speed) / posture_gain at equilibrium
+    with pytest.raises(QPError, match="qdot_posture"):
+        free_qp().solve(qL, qR, np.zeros(14), X, V, tube, (), None, q_posture={"left": qL},
+                        qdot_posture={"left": np.zeros(3)})  # fmt: skip
+
+
 def test_posture_term_leaves_the_tcp_twist_alone():
     """On random ticks, the posture term changes qdot only along each arm's self-motion:
     the TCP twists with and without it agree to the projector's damping."""

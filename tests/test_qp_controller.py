@@ -61,6 +61,7 @@ def test_ports():
         "left.state": 14, "right.state": 14, "left.pose_desired": 7, "right.pose_desired": 7,
         "left.twist_desired": 6, "right.twist_desired": 6, "left.tube": 2, "right.tube": 2,
         "left.posture_desired": 7, "right.posture_desired": 7,
+        "left.posture_velocity_desired": 7, "right.posture_velocity_desired": 7,
         "grasp_state": 2, "board_state": 13, "finger_openings": 2, "grasp_relative_pose": 7,
     }  # fmt: skip
     assert {system.get_input_port(i).get_name(): system.get_input_port(i).size()

@@ -78,13 +78,13 @@ COLL_DECEL_FLOOR = 1e-3
 
 
 @_njit
-def posture_terms(J, q, R, active, gain, speed_max, mu, k_posture, Q, b):
+def posture_terms(J, q, R, V, active, gain, speed_max, mu, k_posture, Q, b):
     """Adds the posture term of the arms with ``active[a]`` to Q (n, n) and b (n,) in
     place and returns its constant (``BimanualQP._posture``): per arm, with v the
-    reference velocity ``clip(gain (R_a - q_a), +-speed_max)`` and the projector
+    reference velocity ``V_a + clip(gain (R_a - q_a), +-speed_max)`` and the projector
     ``N = I - J^T (J J^T + mu^2 I)^-1 J`` (symmetric, so P = N N = N^T N),
     ``Q_aa += 2 k P``, ``b_a -= 2 k P v``, constant ``k v^T P v``. J (2, 6, 7) the TCP
-    Jacobians, q and R (2, 7). (J J^T + mu^2 I) is solved by Cholesky (it is positive
+    Jacobians, q, R and V (2, 7). (J J^T + mu^2 I) is solved by Cholesky (it is positive
     definite), where the numpy version uses LU: the same to rounding."""
     total = 0.0
     k2 = 2.0 * k_posture
@@ -133,7 +133,7 @@ def posture_terms(J, q, R, active, gain, speed_max, mu, k_posture, Q, b):
                     s += Ja[k, i] * X[k, j]
                 N[i, j] = (1.0 if i == j else 0.0) - s
             e = gain * (R[a, i] - q[a, i])
-            v[i] = min(max(e, -speed_max), speed_max)
+            v[i] = V[a, i] + min(max(e, -speed_max), speed_max)
         o = 7 * a
         for i in range(7):
             pv = 0.0

@@ -36,11 +36,13 @@ Cost (Eq. 21)
   rather than forcing violent motion back into it.
 - Posture: given a joint reference q_post of an arm (the ``q_posture`` argument of
   :meth:`BimanualQP.solve`; none: no term), the cost
-  ``k_p || N_a (qdot_a - v_post_a) ||^2`` with ``v_post = k_pg (q_post - q)`` (capped per
-  joint at ``posture_speed_max``) and ``N_a = I - J_a^T (J_a J_a^T + mu^2 I)^-1 J_a``
-  (mu = ``posture_damping``) the projector onto the arm's self-motion, so that the term
-  does not compete with tracking: it moves the arm along its one-dimensional self-motion toward the
-  joint trajectory the plan expects (the same IK branch, away from the joint limits and
+  ``k_p || N_a (qdot_a - v_post_a) ||^2`` with ``v_post = qdot_post + k_pg (q_post - q)``
+  (the correction capped per joint at ``posture_speed_max``; ``qdot_post`` the
+  reference's own velocity, the ``qdot_posture`` argument, zero if not given) and
+  ``N_a = I - J_a^T (J_a J_a^T + mu^2 I)^-1 J_a`` (mu = ``posture_damping``) the
+  projector onto the arm's self-motion, so that the term does not compete with
+  tracking: it moves the arm along its one-dimensional self-motion toward the joint
+  trajectory the plan expects (the same IK branch, away from the joint limits and
   self-collisions the self-motion would otherwise drift into) and brings it to the
   planned joint positions where the TCP path ends at their pose. Near a singularity
   (sigma_min below about mu) the projector also passes the nearly singular direction,
@@ -762,6 +764,7 @@ class BimanualQP:
         X_WB=None,
         finger_openings=None,
         q_posture=None,
+        qdot_posture=None,
     ) -> QPResult:
         """One control tick.
 
@@ -780,6 +783,12 @@ class BimanualQP:
             q_posture: joint references of the posture term, {"left", "right"} or a
                 (left, right) pair of (7,) [rad] or None; None (the whole argument or an
                 arm's entry) or a non-finite entry: no posture term for that arm.
+            qdot_posture: the references' velocities, the same layout [rad/s], or None
+                (an arm's entry None or not finite: zero). Without it the posture term
+                pulls toward where the reference is, not where it goes, and an arm whose
+                reference moves along its self-motion lags it by (its speed) / k_pg:
+                on cutting 2's first reach 0.3 rad, then 2 rad past a near-singular
+                wrist, the TCP 38 mm off its path.
 
         Returns:
             QPResult.
@@ -834,7 +843,7 @@ class BimanualQP:
                 q, qdot_prev, Xd, Vd, tb, held, X_WB, finger_openings
             )
         if q_posture is not None and p.k_posture > 0.0:
-            c += self._posture(q, q_posture)
+            c += self._posture(q, q_posture, qdot_posture)
         t1 = time.perf_counter()
         u, refined, reason, t_solve, objective = self._solve_rows(c)
         t2 = t1 + t_solve
@@ -1047,16 +1056,30 @@ class BimanualQP:
 
     # Pieces of the tick -----------------------------------------------------------------
 
-    def _posture(self, q: np.ndarray, q_posture) -> float:
+    def _posture(self, q: np.ndarray, q_posture, qdot_posture=None) -> float:
         """Adds the posture term of the arms with a finite reference to the cost's Q and
         b; returns its constant."""
         p = self.params
-        if isinstance(q_posture, Mapping):
-            refs = (q_posture.get("left"), q_posture.get("right"))
-        else:
-            refs = tuple(q_posture)
-            if len(refs) != 2:
-                raise QPError("q_posture must be a (left, right) pair or a dict by arm")
+
+        def by_arm(x, name):
+            if isinstance(x, Mapping):
+                return (x.get("left"), x.get("right"))
+            x = tuple(x)
+            if len(x) != 2:
+                raise QPError(f"{name} must be a (left, right) pair or a dict by arm")
+            return x
+
+        refs = by_arm(q_posture, "q_posture")
+        V = np.zeros((2, NUM_JOINTS))
+        if qdot_posture is not None:
+            for a, v in enumerate(by_arm(qdot_posture, "qdot_posture")):
+                if v is None:
+                    continue
+                v = np.asarray(v, dtype=float)
+                if v.shape != (NUM_JOINTS,):
+                    raise QPError(f"qdot_posture[{ARMS[a]}] must have shape (7,), got {v.shape}")
+                if np.isfinite(v).all():
+                    V[a] = v
         active = []
         R = np.empty((2, NUM_JOINTS))
         for a, ref in enumerate(refs):
@@ -1075,12 +1098,13 @@ class BimanualQP:
             mask = self._posture_active
             mask[0], mask[1] = 0 in active, 1 in active
             return _kernels.posture_terms(
-                self._J, q, R, mask, p.posture_gain, p.posture_speed_max, mu, p.k_posture,
+                self._J, q, R, V, mask, p.posture_gain, p.posture_speed_max, mu, p.k_posture,
                 self._Q, self._b,
             )  # fmt: skip
         idx = active[0] if len(active) == 1 else slice(None)
         J = self._J[idx]
-        v = np.clip(p.posture_gain * (R[idx] - q[idx]), -p.posture_speed_max, p.posture_speed_max)
+        v = V[idx] + np.clip(p.posture_gain * (R[idx] - q[idx]), -p.posture_speed_max,
+                             p.posture_speed_max)  # fmt: skip
         N = _EYE7 - np.swapaxes(J, -1, -2) @ np.linalg.solve(J @ np.swapaxes(J, -1, -2)
                                                               + mu**2 * _EYE6, J)  # fmt: skip
         P = N @ N  # N is symmetric

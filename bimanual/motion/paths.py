@@ -515,6 +515,28 @@ def joint_samples(
     return SampledPath(duration_s * tau, X, V, np.repeat(_floor_tube(options)[None], n, axis=0))
 
 
+def joint_path_velocity(t: np.ndarray, q: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The velocity (n, 7) [rad/s] of a timed joint path (times (K,) [s], joints (K, 7))
+    at times ``at`` (n,) on the path's clock: each interval's slope at its midpoint,
+    linearly interpolated between midpoints (held beyond the first and last).
+
+    Its mean over an interval is close to the interval's slope (the linearly
+    interpolated q's own rate), and it is continuous with at each sample a value between
+    the two slopes, so a velocity step at a sample becomes a ramp over the neighbouring
+    half-intervals. Other choices measured on the simulation of the plans: a
+    second-order difference on the path's uneven grid (a long first interval of a slow
+    start, then short ones) gave twists up to 2.3 times the pose's own rate (cutting 2's
+    first reach); the slopes as they are, or smoothed over only +-20 ms, stepped faster
+    than the arms' acceleration limits allow, and in a two-arm carry each step jolted
+    both holders (combined 3: a gripper at 1.015 of its box)."""
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float).reshape(len(t), -1)
+    slope = np.diff(q, axis=0) / np.diff(t)[:, None]
+    mid = 0.5 * (t[:-1] + t[1:])
+    at = np.asarray(at, dtype=float)
+    return np.column_stack([np.interp(at, mid, slope[:, j]) for j in range(q.shape[1])])
+
+
 def joint_path_samples(
     X_WBase: np.ndarray, t: np.ndarray, q: np.ndarray, options: PathOptions
 ) -> SampledPath:
@@ -525,8 +547,7 @@ def joint_path_samples(
     q(t) is the path's samples linearly interpolated; the stored samples are the path's
     own (so the pose at each of its times is exactly FK of its joints there) with each
     interval split evenly so that they are at most ``1 / options.samples_per_s`` apart.
-    qdot is the path's finite-difference velocity at its samples (second order, on the
-    non-uniform grid; one-sided at the ends), linearly interpolated in between.
+    qdot is :func:`joint_path_velocity`.
 
     Args:
         X_WBase: the arm's base pose (4, 4).
@@ -537,13 +558,12 @@ def joint_path_samples(
     t = np.asarray(t, dtype=float)
     t = t - t[0]
     q = np.asarray(q, dtype=float).reshape(len(t), 7)
-    qdot = np.gradient(q, t, axis=0, edge_order=1)
     pieces = np.maximum(1, np.ceil(np.diff(t) * options.samples_per_s - 1e-9)).astype(int)
     ts = np.concatenate(
         [t[i] + (t[i + 1] - t[i]) * np.arange(n) / n for i, n in enumerate(pieces)] + [t[-1:]]
     )
     Q = np.column_stack([np.interp(ts, t, q[:, j]) for j in range(q.shape[1])])
-    Qdot = np.column_stack([np.interp(ts, t, qdot[:, j]) for j in range(q.shape[1])])
+    Qdot = joint_path_velocity(t, q, ts)
     X_B, J = kinematics.pose_and_jacobian(Q)
     X = np.asarray(X_WBase, dtype=float) @ X_B
     V_B = np.einsum("nij,nj->ni", J, Qdot)

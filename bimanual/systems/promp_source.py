@@ -148,6 +148,7 @@ from ..motion.paths import (  # noqa: F401 (re-exported: the paths are documente
     ik_near,
     imitation_samples,
     joint_path_samples,
+    joint_path_velocity,
     joint_samples,
     joint_speed_ratio,
     joint_turn,
@@ -168,6 +169,11 @@ def _path_joints(seg, arm: str, t: float) -> np.ndarray:
     ts = np.asarray(seg.path["t"], dtype=float)
     q = np.asarray(seg.path[f"q_{arm}"], dtype=float).reshape(len(ts), 7)
     return np.array([np.interp(t + ts[0], ts, q[:, j]) for j in range(7)])
+
+
+POSTURE_VELOCITY_HALF_WINDOW_S = 0.02
+"""Half the window of the difference that gives the velocity of a posture reference
+without a joint path (:meth:`ProMPTrajectorySource.PostureVelocity`) [s]."""
 
 
 def path_arms(seg) -> tuple[str, ...]:
@@ -354,6 +360,14 @@ class ProMPTrajectorySource(LeafSystem):
                 ),
                 prerequisites_of_calc=deps,
             )
+            self.DeclareVectorOutputPort(
+                f"{arm}.posture_velocity_desired",
+                panda.NUM_JOINTS,
+                lambda context, output, arm=arm: output.SetFromVector(
+                    self.PostureVelocity(context.get_time(), self._segment(context), arm)
+                ),
+                prerequisites_of_calc=deps,
+            )
 
     def _make_paths(self, promp: ProMP) -> list[dict[str, SampledPath]]:
         tl = self._timeline
@@ -428,6 +442,40 @@ class ProMPTrajectorySource(LeafSystem):
             tau = (t - timing.start_s) / timing.motion_s
             return posture_reference(prev.q, seg.q, tau)[arm]
         return np.asarray(seg.q[arm], dtype=float)
+
+    def PostureVelocity(self, t: float, segment: int, arm: str) -> np.ndarray:
+        """The velocity (7,) [rad/s] of :meth:`Posture` at time t [s] in ``segment``, the
+        posture term's feed-forward (:class:`bimanual.core.qp.BimanualQP`'s
+        ``qdot_posture``) of a free arm: along a joint path :func:`joint_path_velocity`
+        (the twist's too), else a central difference over
+        +-:data:`POSTURE_VELOCITY_HALF_WINDOW_S`, cut to the segment; zero where the
+        reference stands still and for an arm that holds the board.
+
+        A free arm's self-motion is the posture term's alone, and without the reference's
+        velocity it lags a moving reference by (its speed) / k_pg: on cutting 2's first
+        reach 0.3 rad, then 2 rad past a near-singular wrist, the TCP 38 mm off its path
+        and the hand 10 mm off its grasp; with it, within 2 mm and 0.05 rad. The holders
+        of a carry are tied by the cooperative constraint, and there the feed-forward
+        made them fight (drilling 3: a gripper at 1.17 of its box; combined 3: 1.23;
+        without it in carries 0.975), so they keep the pull toward the reference."""
+        timing = self._timeline.segments[segment]
+        seg = self._plan.segments[segment]
+        moves = (seg.path is not None and arm in path_arms(seg)) or (
+            timing.kind in ("carry", "reach") and timing.motion_s > 0.0
+        )
+        if not moves or seg.grasp[arm] is not None:
+            return np.zeros(panda.NUM_JOINTS)
+        if seg.path is not None and arm in path_arms(seg):
+            ts = np.asarray(seg.path["t"], dtype=float)
+            tau = t - timing.start_s + ts[0]
+            if not ts[0] <= tau <= ts[-1]:
+                return np.zeros(panda.NUM_JOINTS)
+            return joint_path_velocity(ts, seg.path[f"q_{arm}"], np.array([tau]))[0]
+        h = POSTURE_VELOCITY_HALF_WINDOW_S
+        a, b = max(t - h, timing.start_s), min(t + h, timing.end_s)
+        if b <= a:
+            return np.zeros(panda.NUM_JOINTS)
+        return (self.Posture(b, segment, arm) - self.Posture(a, segment, arm)) / (b - a)
 
     def _segment(self, context: Context) -> int:
         k = int(round(self._segment_port.Eval(context)[0]))

@@ -57,6 +57,8 @@ class QPController(LeafSystem):
         - right.tube
         - left.posture_desired (optional)
         - right.posture_desired (optional)
+        - left.posture_velocity_desired (optional)
+        - right.posture_velocity_desired (optional)
         - grasp_state
         - board_state
         - finger_openings (optional)
@@ -86,6 +88,9 @@ class QPController(LeafSystem):
         {arm}.posture_desired: (7,) joint reference [rad] of the QP's posture term
             (``QPParams.k_posture``), optional: unconnected (or not finite), the arm has
             no posture term.
+        {arm}.posture_velocity_desired: (7,) that reference's velocity [rad/s], the
+            posture term's feed-forward, optional (unconnected: zero; the arm then lags
+            a moving reference, :meth:`bimanual.core.qp.BimanualQP.solve`).
         grasp_state: (2,) [left holds the board, right holds] (> 0.5: holds).
         board_state: (13,) the board's free-body state [quaternion wxyz, p_W [m],
             w_W, v_W], the station's ``board.state``.
@@ -176,6 +181,10 @@ class QPController(LeafSystem):
             self._tube_ports[arm] = self.DeclareVectorInputPort(f"{arm}.tube", 2)
         self._posture_ports = {
             arm: self.DeclareVectorInputPort(f"{arm}.posture_desired", NUM_JOINTS) for arm in ARMS
+        }
+        self._posture_velocity_ports = {
+            arm: self.DeclareVectorInputPort(f"{arm}.posture_velocity_desired", NUM_JOINTS)
+            for arm in ARMS
         }
         self._grasp_port = self.DeclareVectorInputPort("grasp_state", 2)
         self._board_port = self.DeclareVectorInputPort("board_state", BOARD_STATE_SIZE)
@@ -365,6 +374,10 @@ class QPController(LeafSystem):
                 arm: port.Eval(context) if port.HasValue(context) else None
                 for arm, port in self._posture_ports.items()
             }
+            posture_velocity = {
+                arm: port.Eval(context) if port.HasValue(context) else None
+                for arm, port in self._posture_velocity_ports.items()
+            }
             result = self._qp.solve(
                 q[:NUM_JOINTS],
                 q[NUM_JOINTS:],
@@ -376,6 +389,7 @@ class QPController(LeafSystem):
                 X_WB,
                 finger_openings=fingers,
                 q_posture=posture,
+                qdot_posture=posture_velocity,
             )
             reason = result.reason
         if result is not None and result.ok:
