@@ -44,8 +44,8 @@ Pipeline (:func:`plan_task`):
      the search runs again. The plan's carries and reaches carry their joint paths
      (``Segment.path``), which the simulation follows. After ``motion_check_budget``
      rejections planning fails (NoPlanError with the last reason): there is no
-     fallback to unchecked plans. Of eight generated tasks run on this code, five get
-     a plan and four of those succeed in simulation, the demo's included (README,
+     fallback to unchecked plans. Of the 15 generated tasks (seeds 0-4 of each kind),
+     8 get a plan and all 8 succeed in simulation, the demo's included (README,
      "Executable plans"), where none of the 10 rollout-checked runs of RESULTS.md did:
      hence the default.
    - ``"none"``: configurations only.
