@@ -9,6 +9,11 @@ kind (:data:`FORCE_RGBA`), pointing the way the tool pushes. The arrows are hidd
 the start to the end of its operation's window (:func:`force_visibility`), so that the
 HTML replay shows the active operation's force and nothing else.
 
+:func:`DrawTcpPaths` draws, in the world frame, each arm's planned TCP path of every carry
+and reach (the trajectory source's own path, what the QP tracks) as a line coloured by
+arm (:data:`TCP_PATH_RGBA`), hidden; :func:`RecordTcpPaths` shows each during its
+segment, so that the replay shows where the hands are meant to go in the current motion.
+
 The drawings are scene-tree objects, not animated geometry: a recording animates only
 their visibility (``SetProperty(frame, path, "visible", ...)``), which costs a few bytes
 per operation, not per frame.
@@ -45,6 +50,15 @@ ARROW_M_PER_N = 0.004
 ARROW_MIN_M = 0.05
 ARROW_MAX_M = 0.3
 """The arrow's length is clamped to [ARROW_MIN_M, ARROW_MAX_M] [m]."""
+
+TCP_PATHS_PATH = "/drake/tcp_paths"
+"""Where :func:`DrawTcpPaths` draws: ``seg<k>/<arm>`` (world frame)."""
+
+TCP_PATH_RGBA = {"left": Rgba(0.15, 0.65, 0.2, 1.0), "right": Rgba(0.65, 0.15, 0.65, 1.0)}
+"""The planned TCP path's colour by arm: green for the left, purple for the right."""
+
+TCP_PATH_POINTS = 200
+"""Most points of one drawn TCP path (the source's samples, thinned evenly)."""
 
 ARROW_RADIUS_M = 0.006
 """The shaft's radius [m]; the head is 3 times as wide and 25 % of the length."""
@@ -139,3 +153,40 @@ def RecordOperationForces(
     for op_id, row in zip(operation_ids, force_visibility(windows, end_s), strict=True):
         for t, visible in row:
             animation.SetProperty(animation.frame(t), arrows[op_id], "visible", visible)
+
+
+def DrawTcpPaths(meshcat: Meshcat, timeline, source, path: str = TCP_PATHS_PATH) -> dict:
+    """Draws each arm's TCP path of every carry and reach that moves it (the trajectory
+    source's stored path, world frame; :meth:`~bimanual.systems.promp_source.
+    ProMPTrajectorySource.path`) as a hidden line under ``path``; returns
+    ``{(segment, arm): meshcat path}``. An arm whose path stands still (a reach's holder)
+    gets none."""
+    lines = {}
+    for timing in timeline.segments:
+        if timing.kind not in ("carry", "reach"):
+            continue
+        for arm in ("left", "right"):
+            X = np.asarray(source.path(timing.index, arm).X, dtype=float)
+            p = X[:, :3, 3]
+            if len(p) < 2 or np.ptp(p, axis=0).max() < 1e-4:
+                continue
+            idx = np.unique(np.linspace(0, len(p) - 1, min(len(p), TCP_PATH_POINTS)).astype(int))
+            name = f"{path}/seg{timing.index}/{arm}"
+            meshcat.SetLine(name, np.asfortranarray(p[idx].T), line_width=3.0,
+                            rgba=TCP_PATH_RGBA[arm])  # fmt: skip
+            meshcat.SetProperty(name, "visible", False)
+            lines[(timing.index, arm)] = name
+    return lines
+
+
+def RecordTcpPaths(meshcat: Meshcat, lines: dict, timeline, end_s: float) -> None:
+    """Writes into ``meshcat``'s recording when each line of :func:`DrawTcpPaths` shows:
+    from the start to the end of its segment (the timeline), up to ``end_s`` [s] (the run's
+    end: :func:`force_visibility`). Call it before ``PublishRecording``."""
+    animation = meshcat.get_mutable_recording()
+    keys = list(lines)
+    windows = np.array([[timeline.segments[k].start_s, timeline.segments[k].end_s]
+                        for k, _ in keys]).reshape(-1, 2)  # fmt: skip
+    for key, row in zip(keys, force_visibility(windows, end_s), strict=True):
+        for t, visible in row:
+            animation.SetProperty(animation.frame(t), lines[key], "visible", visible)

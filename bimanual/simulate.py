@@ -743,11 +743,12 @@ def SimulatePlan(
         meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     start = time.perf_counter()
     simulator.Initialize()
-    arrows = {}
+    arrows, tcp_lines = {}, {}
     if meshcat is not None:  # after Initialize: the visualiser deletes its prefix there
-        from .replay import DrawTask
+        from .replay import DrawTask, DrawTcpPaths
 
         arrows = DrawTask(meshcat, plan.task)
+        tcp_lines = DrawTcpPaths(meshcat, sim.timeline, sim.promp_source)
     # Simulated seconds to 0.1 s, and the real-time rate so far (the postfix).
     bar_format = (
         "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
@@ -786,11 +787,12 @@ def SimulatePlan(
                 break
     wall = time.perf_counter() - start
     if meshcat is not None:
-        from .replay import RecordOperationForces
+        from .replay import RecordOperationForces, RecordTcpPaths
 
         op_ids = [plan.task.operations[h].id for h in sim.timeline.operations]
         RecordOperationForces(meshcat, arrows, op_ids, sim.timeline.operation_windows,
                               context.get_time())  # fmt: skip
+        RecordTcpPaths(meshcat, tcp_lines, sim.timeline, context.get_time())
         meshcat.StopRecording()
         meshcat.PublishRecording()
         if html is not None:

@@ -258,3 +258,30 @@ def test_the_floors_refuse_negative_values():
         MotionParams(middle_sigma_floor=-0.01)
     with pytest.raises(ValueError, match="CandidateParams.limit_floor_rad"):
         CandidateParams(limit_floor_rad=float("nan"))
+
+
+@pytest.mark.slow
+def test_the_paths_timing_keeps_the_joint_accelerations_the_plan_checker_measures(setting):
+    """Each timed joint path keeps its finite-difference accelerations (the plan checker's,
+    bimanual.core.validate) within MotionParams.joint_acceleration_scale of the Panda's
+    limits, and its velocities within joint_speed_scale."""
+    from bimanual.core.panda import A_MAX, V_MAX
+
+    _, _, run = setting
+    # Fast limits elsewhere, so that the accelerations bound the timing.
+    params = MotionParams(min_motion_s=0.05, max_tcp_speed_m_s=10.0, max_tcp_rate_rad_s=10.0,
+                          joint_speed_scale=1.0, joint_acceleration_scale=0.5)  # fmt: skip
+    motions = run(params)
+    checked = 0
+    for seg in motions.segments:
+        if seg.path is None:
+            continue
+        t = np.asarray(seg.path["t"])
+        dt = np.diff(t)
+        for a in ARMS:
+            V = np.diff(np.asarray(seg.path[f"q_{a}"]), axis=0) / dt[:, None]
+            assert np.all(np.abs(V) <= params.joint_speed_scale * V_MAX + 1e-9)
+            A = 2.0 * np.diff(V, axis=0) / (dt[:-1] + dt[1:])[:, None]
+            assert np.all(np.abs(A) <= params.joint_acceleration_scale * A_MAX * (1 + 1e-9))
+            checked += 1
+    assert checked >= 2

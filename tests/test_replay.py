@@ -70,3 +70,33 @@ def test_the_recording_shows_each_arrow_during_its_operation_only(tmp_path):
         assert keys[int(np.floor(end * fps))] is False
     # The cut arrows and the drill's differ in colour (by kind).
     assert replay.FORCE_RGBA["cut"].rgba.tolist() != replay.FORCE_RGBA["drill"].rgba.tolist()
+
+
+def test_the_recording_shows_each_planned_tcp_path_during_its_segment(tmp_path):
+    """Every carry and reach draws the TCP path of each arm it moves (world frame, the
+    source's own path), shown from its segment's start to its end only."""
+    from test_grasp_planner import regrasp_plan
+
+    from bimanual.systems.promp_source import MakeProMPTrajectorySource
+
+    plan = regrasp_plan()
+    timeline, source = MakeProMPTrajectorySource(plan)
+    meshcat = StartMeshcat()
+    lines = replay.DrawTcpPaths(meshcat, timeline, source)
+    moving = {(t.index, t.arm) for t in timeline.segments if t.kind == "reach"}
+    assert moving and moving <= set(lines)
+    carries = [t.index for t in timeline.segments if t.kind == "carry"]
+    assert carries and all((k, a) in lines for k in carries for a in ("left", "right"))
+    meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
+    replay.RecordTcpPaths(meshcat, lines, timeline, timeline.end_s)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    html = tmp_path / "replay.html"
+    html.write_text(meshcat.StaticHtml())
+    paths, tracks = meshcat_paths(html), meshcat_animation_tracks(html)
+    for (k, arm), name in lines.items():
+        assert name in paths
+        keys = dict(tracks[name][".visible"])
+        shown = [frame for frame, visible in sorted(keys.items()) if visible]
+        assert shown == [int(np.floor(timeline.segments[k].start_s * REPLAY_FPS))], (k, arm)
+        assert keys[int(np.floor(timeline.segments[k].end_s * REPLAY_FPS))] is False

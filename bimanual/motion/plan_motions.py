@@ -110,6 +110,11 @@ class MotionParams:
             0.95-0.96).
         max_tcp_speed_m_s, max_tcp_rate_rad_s: TCP speed limits of the timing.
         joint_speed_scale: joint speed limit, as a fraction of the Panda's.
+        joint_acceleration_scale: joint acceleration limit of a path's timing (its
+            finite differences, as the plan checker measures them), as a fraction of the
+            Panda's: the demo's plan had a reach at 1.33 of the limit, which the checker
+            refused (``simulate --plan``); the QP may use half (``QPParams.
+            acceleration_scale``).
         min_motion_s, max_motion_s: shortest and longest motion [s].
         pivot_rounds: rounds of turning failing carries about their next pivot
             (:func:`carry_pivots`).
@@ -136,6 +141,7 @@ class MotionParams:
     max_tcp_speed_m_s: float = 0.3
     max_tcp_rate_rad_s: float = 1.0
     joint_speed_scale: float = 0.35
+    joint_acceleration_scale: float = 0.5
     min_motion_s: float = 1.0
     max_motion_s: float = 30.0
     reach_rounds: int = 4
@@ -144,7 +150,8 @@ class MotionParams:
 
     def __post_init__(self) -> None:
         for name in ("sample_m", "sample_rad", "max_tcp_speed_m_s", "max_tcp_rate_rad_s",
-                     "joint_speed_scale", "min_motion_s", "max_motion_s"):  # fmt: skip
+                     "joint_speed_scale", "joint_acceleration_scale", "min_motion_s",
+                     "max_motion_s"):  # fmt: skip
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"MotionParams.{name} must be positive")
         if self.min_samples < 2 or self.reach_rounds < 0:
@@ -1584,9 +1591,13 @@ class _Checks:
         f = max(p.min_motion_s / T_nom, speed / p.max_tcp_speed_m_s, rate / p.max_tcp_rate_rad_s)
         limit = p.joint_speed_scale * panda.V_MAX
         dt = np.maximum(np.diff(t_nom), 1e-9)
+        a_limit = p.joint_acceleration_scale * panda.A_MAX
         for a in shape.arms:
-            r = np.abs(np.diff(q[a], axis=0)) / dt[:, None]
-            f = max(f, 1.2 * float((r / limit).max()))
+            V = np.diff(q[a], axis=0) / dt[:, None]
+            f = max(f, 1.2 * float((np.abs(V) / limit).max()))
+            if n >= 3:  # the plan checker's finite differences; they scale with 1 / f^2
+                A = 2.0 * np.diff(V, axis=0) / (dt[:-1] + dt[1:])[:, None]
+                f = max(f, float(np.sqrt((np.abs(A) / a_limit).max())))
         f = min(f, p.max_motion_s / T_nom)
         t = t_nom * f
         return {"t": t, "q_left": q["left"], "q_right": q["right"]}, float(t[-1])
