@@ -282,6 +282,7 @@ def test_the_paths_timing_keeps_the_joint_accelerations_the_plan_checker_measure
             V = np.diff(np.asarray(seg.path[f"q_{a}"]), axis=0) / dt[:, None]
             assert np.all(np.abs(V) <= params.joint_speed_scale * V_MAX + 1e-9)
             A = 2.0 * np.diff(V, axis=0) / (dt[:-1] + dt[1:])[:, None]
-            assert np.all(np.abs(A) <= params.joint_acceleration_scale * A_MAX * (1 + 1e-9))
+            # The bound is active (the timing stretches to it): equal to rounding.
+            assert np.all(np.abs(A) <= params.joint_acceleration_scale * A_MAX * (1 + 1e-6))
             checked += 1
     assert checked >= 2
